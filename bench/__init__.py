@@ -1,0 +1,2 @@
+"""The operator's side of fineseek: connections, workflow steps, MCAP recording, reports,
+and the `fineseek` command line."""

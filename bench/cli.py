@@ -1,0 +1,56 @@
+"""The `fineseek` command line: a thin dispatcher over ``bench.commands``.
+
+Heavy packages are imported by the subcommands themselves, only when they run, so that
+``fineseek --help`` starts fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from bench.errors import EXIT_USAGE, BenchError
+
+# Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
+COMMANDS = ["simulate"]
+
+log = logging.getLogger("fineseek")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fineseek",
+        description="Bench driver for the fine seek (velocity) loop of an optical disk drive.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress (INFO)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"bench.commands.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.DEBUG if args.debug else logging.INFO if args.verbose else logging.WARNING
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("fineseek: interrupted", file=sys.stderr)
+        return 130
+    except BenchError as exc:
+        if args.debug:
+            raise
+        print(f"fineseek: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
