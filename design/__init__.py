@@ -4,6 +4,20 @@ This package imports nothing else of fineseek's and does no I/O beyond reading i
 configuration.
 """
 
-from design.errors import DesignError
+from design.config import DesignConfig, Implementation, SynthesisOptions
+from design.errors import ConfigError, DesignError, InfeasibleError, VerificationError
+from design.plant import Actuator, Bounds, NormBounded, Plant
 
-__all__ = ["DesignError"]
+__all__ = [
+    "Actuator",
+    "Bounds",
+    "ConfigError",
+    "DesignConfig",
+    "DesignError",
+    "Implementation",
+    "InfeasibleError",
+    "NormBounded",
+    "Plant",
+    "SynthesisOptions",
+    "VerificationError",
+]
