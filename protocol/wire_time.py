@@ -1,0 +1,197 @@
+"""Wire time: how long a frame occupies the real wire, and a pacer that spends it.
+
+:class:`WireTimeModel` is pure arithmetic. For CAN it builds the frame's bit stream
+(start of frame to CRC for classic CAN, to the end of the data field for CAN FD) and counts
+the stuff bits that stream really needs, then adds the fixed fields, the fixed stuff bits of
+the CAN FD CRC field and the 3-bit intermission; the bits between the bit-rate-switch and
+the CRC delimiter run at the data bit rate. For SxI every byte costs 10 bit times (start,
+8 data, stop) at the baud rate.
+
+:class:`WirePacer` spends that time against a monotonic deadline: a frame starts when the
+wire is free (or now, if the wire has been idle), and the sender sleeps until the frame
+would have left the wire. Successive frames chain on the previous deadline, so the
+sleeping's own overshoot does not accumulate. Share one pacer between master and slave
+transports that sit on the same CAN bus (in one process) to model the half-duplex bus; give
+each direction of a serial line its own.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+__all__ = ["WireTimeModel", "WirePacer", "can_dlc_length", "CAN_FD_LENGTHS"]
+
+#: Valid CAN FD payload lengths (DLC 0..15).
+CAN_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def can_dlc_length(n: int, fd: bool) -> int:
+    """Return the smallest valid CAN (FD) payload length holding ``n`` bytes."""
+    if n < 0 or n > (64 if fd else 8):
+        raise ValueError(f"{n} bytes do not fit one {'CAN FD' if fd else 'classic CAN'} frame")
+    for length in CAN_FD_LENGTHS:
+        if length >= n:
+            return length
+    raise AssertionError("unreachable")
+
+
+def _bits(value: int, width: int) -> list[int]:
+    return [(value >> (width - 1 - i)) & 1 for i in range(width)]
+
+
+def _crc15(bits: list[int]) -> int:
+    crc = 0
+    for bit in bits:
+        feedback = bit ^ ((crc >> 14) & 1)
+        crc = (crc << 1) & 0x7FFF
+        if feedback:
+            crc ^= 0x4599
+    return crc
+
+
+def _stuff_count(bits: list[int]) -> int:
+    """Number of stuff bits the CAN rule (after 5 equal bits, insert the complement) adds."""
+    count = 0
+    run = 0
+    last = -1
+    for bit in bits:
+        if bit == last:
+            run += 1
+        else:
+            last, run = bit, 1
+        if run == 5:
+            count += 1
+            last, run = 1 - bit, 1  # the stuff bit starts a new run
+    return count
+
+
+@dataclass(frozen=True)
+class WireTimeModel:
+    """Time a frame spends on the wire.
+
+    Parameters
+    ----------
+    kind : {"can", "canfd", "sxi"}
+        The transport.
+    bitrate : float
+        CAN (arbitration / nominal) bit rate, bit/s; for SxI the baud rate, bit/s.
+    data_bitrate : float or None
+        CAN FD data-phase bit rate, bit/s (bit rate switch); None: no switch.
+    extended_id : bool
+        29-bit identifiers (CAN).
+    bits_per_byte : int
+        SxI: bit times per byte (start + 8 data + stop = 10).
+    """
+
+    kind: str = "can"
+    bitrate: float = 1_000_000.0
+    data_bitrate: float | None = None
+    extended_id: bool = False
+    bits_per_byte: int = 10
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("can", "canfd", "sxi"):
+            raise ValueError(f"wire kind must be 'can', 'canfd' or 'sxi', got {self.kind!r}")
+        if not self.bitrate > 0:
+            raise ValueError(f"bit rate must be positive, got {self.bitrate}")
+        if self.data_bitrate is not None and not self.data_bitrate > 0:
+            raise ValueError(f"data bit rate must be positive, got {self.data_bitrate}")
+
+    # -- CAN -------------------------------------------------------------------------------
+    def can_frame_bits(self, can_id: int, data: bytes) -> tuple[int, int]:
+        """Return (nominal-rate bits, data-rate bits) of one CAN data frame with intermission.
+
+        ``data`` is the payload as sent (already padded to a valid DLC length).
+        """
+        n = len(data)
+        payload = [b for byte in data for b in _bits(byte, 8)]
+        if self.kind == "can":
+            dlc = n
+            if self.extended_id:
+                head = (
+                    [0]
+                    + _bits(can_id >> 18, 11)
+                    + [1, 1]
+                    + _bits(can_id & 0x3FFFF, 18)
+                    + [0, 0, 0]
+                    + _bits(dlc, 4)
+                )
+            else:
+                head = [0] + _bits(can_id, 11) + [0, 0, 0] + _bits(dlc, 4)
+            stuffed = head + payload
+            stuffed += _bits(_crc15(stuffed), 15)
+            total = len(stuffed) + _stuff_count(stuffed) + 1 + 2 + 7 + 3  # CRC del, ACK, EOF, IFS
+            return total, 0
+        # CAN FD: dynamic stuffing from SOF to the end of the data field.
+        dlc = CAN_FD_LENGTHS.index(n)
+        if self.extended_id:
+            arb = [0] + _bits(can_id >> 18, 11) + [1, 1] + _bits(can_id & 0x3FFFF, 18) + [0]
+        else:
+            arb = [0] + _bits(can_id, 11) + [0, 0]  # SOF, ID, RRS, IDE
+        arb += [1, 0, 1]  # FDF, res, BRS
+        data_phase = [0] + _bits(dlc, 4) + payload  # ESI, DLC, data
+        stuff = _stuff_count(arb + data_phase)
+        crc_len = 17 if n <= 16 else 21
+        # stuff count (4) + CRC, with a fixed stuff bit before and after every 4 bits.
+        crc_field = 4 + crc_len + 1 + (4 + crc_len - 1) // 4
+        arb_stuff = _stuff_count(arb)
+        n_arb = len(arb) + arb_stuff
+        n_data = len(data_phase) + (stuff - arb_stuff) + crc_field
+        tail = 1 + 2 + 7 + 3  # CRC delimiter, ACK slot + delimiter, EOF, intermission
+        if self.data_bitrate is None:
+            return n_arb + n_data + tail, 0
+        return n_arb + tail, n_data
+
+    def can_frame_time(self, can_id: int, data: bytes) -> float:
+        """Seconds one CAN frame with ``data`` occupies the bus, intermission included."""
+        nominal, fast = self.can_frame_bits(can_id, data)
+        seconds = nominal / self.bitrate
+        if fast:
+            seconds += fast / float(self.data_bitrate or self.bitrate)
+        return seconds
+
+    # -- SxI -------------------------------------------------------------------------------
+    def serial_time(self, n_bytes: int) -> float:
+        """Seconds ``n_bytes`` take on the serial line."""
+        return n_bytes * self.bits_per_byte / self.bitrate
+
+
+class WirePacer:
+    """Spend wire time against a monotonic deadline (thread-safe).
+
+    Parameters
+    ----------
+    idle_tolerance_s : float
+        A frame offered less than this after the wire became free is taken as queued
+        back to back (the sender's scheduling jitter, not an idle wire), s.
+    clock, sleep : callables
+        Injected for tests (default ``time.monotonic`` and ``time.sleep``).
+    """
+
+    def __init__(
+        self,
+        idle_tolerance_s: float = 0.0005,
+        clock=time.monotonic,
+        sleep=time.sleep,
+    ) -> None:
+        self.idle_tolerance_s = idle_tolerance_s
+        self._clock = clock
+        self._sleep = sleep
+        self._free_at = 0.0
+        self._lock = threading.Lock()
+        self.busy_s = 0.0  #: total wire time spent, s
+
+    def spend(self, seconds: float) -> None:
+        """Occupy the wire for ``seconds`` and return when the frame has left it."""
+        with self._lock:
+            now = self._clock()
+            start = self._free_at if now < self._free_at + self.idle_tolerance_s else now
+            start = max(start, self._free_at)
+            self._free_at = start + seconds
+            self.busy_s += seconds
+            deadline = self._free_at
+        delay = deadline - self._clock()
+        if delay > 0:
+            self._sleep(delay)
