@@ -1,0 +1,555 @@
+"""``summary.json``: the machine-readable result of a bench run (contract in docs/summary.md).
+
+The summary is plain JSON that later tools and checks read without fineseek. Every top-level
+key is always present; a section whose step did not run (the run stopped earlier, or a
+stand-alone command does only part of the work) is ``null``. Inside a section that is present,
+every key of the contract is required. Extra keys are allowed everywhere (forward
+compatibility) and are preserved, but never required.
+
+Units are those of the key names: ``_hz`` hertz, ``_mm_s`` millimetres per second, ``_s``
+seconds; ``k_c``, ``k_delta``, ``gamma``, ``lambda`` are dimensionless; the controller is in
+V per (m/s) (``u_f = C (v_r - v_m)``).
+
+:func:`write_summary` validates before it writes and replaces the file atomically;
+:func:`read_summary` validates what it reads. Both raise :class:`SummaryError` (a
+:class:`~bench.errors.UsageError`, exit code 2) with one line naming the offending key.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from bench.errors import UsageError
+
+__all__ = [
+    "OUTCOMES",
+    "SCHEMA_VERSION",
+    "SECTIONS",
+    "SummaryError",
+    "atomic_write_text",
+    "build_summary",
+    "read_summary",
+    "to_jsonable",
+    "validate_section",
+    "validate_summary",
+    "write_summary",
+]
+
+SCHEMA_VERSION = 1
+"""Version of the summary contract; bumped only for incompatible changes."""
+
+OUTCOMES = ("PASS", "FAIL", "ERROR", "ABORTED")
+"""Allowed values of ``outcome`` (see :class:`bench.steps.Outcome`)."""
+
+
+class SummaryError(UsageError):
+    """A summary does not follow the contract (missing key, wrong type, bad JSON)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Value checkers: each returns None when the value is acceptable, else a short description of
+# what was expected. Kept tiny and explicit rather than pulling in a schema library.
+
+Checker = Callable[[Any], str | None]
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _number(*, low: float | None = None, strict_low: bool = False) -> Checker:
+    def check(v: Any) -> str | None:
+        if not _is_number(v):
+            return "a finite number"
+        if low is not None and (v <= low if strict_low else v < low):
+            return f"a number {'>' if strict_low else '>='} {low:g}"
+        return None
+
+    return check
+
+
+def _integer(*, low: int | None = None, high: int | None = None) -> Checker:
+    def check(v: Any) -> str | None:
+        if not isinstance(v, int) or isinstance(v, bool):
+            return "an integer"
+        if low is not None and v < low:
+            return f"an integer >= {low}" if high is None else f"an integer in [{low}, {high}]"
+        if high is not None and v > high:
+            return f"an integer <= {high}" if low is None else f"an integer in [{low}, {high}]"
+        return None
+
+    return check
+
+
+def _boolean(v: Any) -> str | None:
+    return None if isinstance(v, bool) else "true or false"
+
+
+def _string(v: Any) -> str | None:
+    return None if isinstance(v, str) and v != "" else "a non-empty string"
+
+
+def _nullable(inner: Checker) -> Checker:
+    def check(v: Any) -> str | None:
+        if v is None:
+            return None
+        err = inner(v)
+        return None if err is None else f"{err} or null"
+
+    return check
+
+
+def _one_of(*values: str) -> Checker:
+    def check(v: Any) -> str | None:
+        return None if v in values else "one of " + ", ".join(values)
+
+    return check
+
+
+def _polynomial(v: Any) -> str | None:
+    if not isinstance(v, list) or not v or not all(_is_number(c) for c in v):
+        return "a non-empty list of finite numbers (highest power first)"
+    if v[0] == 0:
+        return "a polynomial whose leading coefficient is not 0"
+    return None
+
+
+def _numbers(n: int) -> Checker:
+    def check(v: Any) -> str | None:
+        if not isinstance(v, list) or len(v) != n or not all(_is_number(c) for c in v):
+            return f"a list of {n} finite numbers"
+        return None
+
+    return check
+
+
+# A schema is a mapping key -> checker, or key -> nested schema (a dict). Lists of records and
+# maps keyed by free-form strings are handled by the helpers below.
+
+_HARMONIC = {"frequency_hz": _number(low=0, strict_low=True), "amplitude_mm_s": _number(low=0)}
+_SECTION = {"b": _numbers(3), "a": _numbers(2), "shift": _integer()}
+
+SECTIONS: dict[str, dict[str, Any]] = {
+    "gain_adjustment": {
+        "k_c": _number(low=0, strict_low=True),
+        "k_delta": _number(low=0, strict_low=True),
+        "iterations": _integer(low=0),
+        "frequency_hz": _number(low=0, strict_low=True),
+    },
+    "disturbance": {},  # rpm -> {harmonics, disks}; checked by _check_disturbance
+    "weight": {"num": _polynomial, "den": _polynomial},
+    "controller": {
+        "num": _polynomial,
+        "den": _polynomial,
+        "order": _integer(low=0),
+        "gamma": _number(low=0),
+        "lambda": _number(low=0),
+        "robust_gamma_worst": _number(low=0),
+        "crossover_hz": _number(low=0, strict_low=True),
+    },
+    "discrete": {
+        "rate_hz": _number(low=0, strict_low=True),
+        "format": _string,
+        "sections": [_SECTION],  # a list of records
+    },
+    "flash": {
+        "bank": _integer(low=0),
+        "crc32": _integer(low=0, high=0xFFFFFFFF),
+        "verified": _boolean,
+    },
+    "seek": {
+        "tracks": _integer(low=1),
+        "max_error_mm_s": _number(low=0),
+        "residual_mm_s": _number(low=0),
+        "pass": _boolean,
+    },
+}
+"""The result sections of the contract, each ``null`` when its step did not run."""
+
+_MEASUREMENT = {
+    "value": lambda v: None if v is None or isinstance(v, str | bool) or _is_number(v)
+    else "a finite number, a boolean, a string or null",
+    "unit": _nullable(_string),
+    "low": _nullable(_number()),
+    "high": _nullable(_number()),
+    "pass": _nullable(_boolean),
+    "step": _string,
+    "doc": lambda v: None if isinstance(v, str) else "a string",
+}
+
+_TOP = {
+    "schema_version": _integer(low=1),
+    "outcome": _one_of(*OUTCOMES),
+    "error": _nullable(_string),
+    "software_version": _string,
+    "scenario": _string,
+    "board": _nullable(_string),
+    "firmware": _nullable(_string),
+    "started_utc": _string,
+    "finished_utc": _nullable(_string),
+}
+
+
+class _Invalid(Exception):
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"key '{key}': {problem}")
+        self.key = key
+
+
+def _describe(v: Any) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, str):
+        return f"the string {v[:40]!r}"
+    if isinstance(v, list):
+        return f"a list of {len(v)}"
+    if isinstance(v, dict):
+        return "an object"
+    if isinstance(v, float) and not math.isfinite(v):
+        return repr(v)
+    return type(v).__name__ + f" {v!r}"
+
+
+def _check_record(obj: Any, schema: Mapping[str, Any], where: str) -> None:
+    if not isinstance(obj, dict):
+        raise _Invalid(where, f"expected an object, got {_describe(obj)}")
+    for key, spec in schema.items():
+        path = f"{where}.{key}" if where else key
+        if key not in obj:
+            raise _Invalid(path, "missing")
+        value = obj[key]
+        if isinstance(spec, dict):
+            _check_record(value, spec, path)
+        elif isinstance(spec, list):
+            if not isinstance(value, list):
+                raise _Invalid(path, f"expected a list, got {_describe(value)}")
+            for i, item in enumerate(value):
+                _check_record(item, spec[0], f"{path}[{i}]")
+        else:
+            problem = spec(value)
+            if problem is not None:
+                raise _Invalid(path, f"expected {problem}, got {_describe(value)}")
+
+
+def _check_string_map(obj: Any, where: str, check_key: Callable[[str], str | None],
+                      check_value: Callable[[Any, str], None]) -> None:
+    if not isinstance(obj, dict):
+        raise _Invalid(where, f"expected an object, got {_describe(obj)}")
+    for key, value in obj.items():
+        problem = check_key(key)
+        if problem is not None:
+            raise _Invalid(f"{where}.{key}", problem)
+        check_value(value, f"{where}.{key}")
+
+
+def _rpm_key(key: str) -> str | None:
+    try:
+        rpm = float(key)
+    except ValueError:
+        return "the key must be the rotation speed in rpm, as a string such as \"7200\""
+    if not math.isfinite(rpm) or rpm <= 0:
+        return "the rotation speed must be a positive number of rpm"
+    return None
+
+
+def _check_disturbance(obj: Any) -> None:
+    def entry(value: Any, path: str) -> None:
+        _check_record(value, {"harmonics": [_HARMONIC], "disks": _integer(low=1)}, path)
+
+    _check_string_map(obj, "disturbance", _rpm_key, entry)
+    if not obj:
+        raise _Invalid("disturbance", "expected at least one rotation speed, got an empty object")
+
+
+def _check_durations(obj: Any) -> None:
+    def duration(value: Any, path: str) -> None:
+        problem = _number(low=0)(value)
+        if problem is not None:
+            raise _Invalid(path, f"expected {problem} (seconds), got {_describe(value)}")
+
+    _check_string_map(obj, "durations_s", lambda k: None if k else "empty step name", duration)
+
+
+def _check_measurements(obj: Any) -> None:
+    def measurement(value: Any, path: str) -> None:
+        _check_record(value, _MEASUREMENT, path)
+
+    _check_string_map(obj, "measurements", lambda k: None if k else "empty name", measurement)
+
+
+def _validate(data: Any) -> None:
+    if not isinstance(data, dict):
+        raise _Invalid("(top level)", f"expected an object, got {_describe(data)}")
+    _check_record(data, _TOP, "")
+    for name, schema in SECTIONS.items():
+        if name not in data:
+            raise _Invalid(name, "missing (use null when the step did not run)")
+        section = data[name]
+        if section is None:
+            continue
+        if name == "disturbance":
+            _check_disturbance(section)
+        else:
+            _check_record(section, schema, name)
+    for name, check in (("durations_s", _check_durations),
+                        ("measurements", _check_measurements)):
+        if name not in data:
+            raise _Invalid(name, "missing")
+        check(data[name])
+
+
+def validate_section(name: str, data: Any) -> None:
+    """Check one result section (``"seek"``, ``"controller"``, ...) against the contract.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`SECTIONS`.
+    data : object
+        The section's content (plain JSON types).
+
+    Raises
+    ------
+    SummaryError
+        When ``name`` is not a section of the contract or ``data`` breaks it.
+    """
+    if name not in SECTIONS:
+        raise SummaryError(
+            f"summary: unknown section {name!r} (known: {', '.join(SECTIONS)})"
+        )
+    try:
+        if name == "disturbance":
+            _check_disturbance(data)
+        else:
+            _check_record(data, SECTIONS[name], name)
+    except _Invalid as exc:
+        raise SummaryError(f"summary: {exc}") from None
+
+
+def validate_summary(data: Any) -> None:
+    """Check that ``data`` follows the summary contract.
+
+    Parameters
+    ----------
+    data : object
+        The decoded JSON (dicts, lists, str, int, float, bool, None).
+
+    Raises
+    ------
+    SummaryError
+        On the first violation, with one line naming the key (``controller.gamma``).
+    """
+    try:
+        _validate(data)
+    except _Invalid as exc:
+        raise SummaryError(f"summary: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Conversion, building, writing, reading
+
+
+def to_jsonable(value: Any) -> Any:
+    """Convert numpy scalars and arrays, tuples and mappings to plain JSON types.
+
+    Parameters
+    ----------
+    value : object
+        Nested data that may hold numpy values (``np.float64``, ``np.ndarray``, ...).
+
+    Returns
+    -------
+    object
+        The same data made of dict, list, str, int, float, bool and None only.
+    """
+    if value is None or type(value) in (str, bool, int, float):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_jsonable(v) for v in value]
+    tolist = getattr(value, "tolist", None)  # numpy scalar or array, without importing numpy
+    if callable(tolist):
+        return to_jsonable(tolist())
+    for plain in (bool, int, float, str):  # subclasses: StrEnum, IntEnum, ...
+        if isinstance(value, plain):
+            return plain(value)
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"cannot store a {type(value).__name__} in summary.json")
+
+
+def build_summary(
+    *,
+    outcome: str,
+    software_version: str,
+    scenario: str,
+    started_utc: str,
+    finished_utc: str | None = None,
+    error: str | None = None,
+    board: str | None = None,
+    firmware: str | None = None,
+    sections: Mapping[str, Mapping[str, Any] | None] | None = None,
+    durations_s: Mapping[str, float] | None = None,
+    measurements: Mapping[str, Mapping[str, Any]] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Assemble a summary dictionary with every top-level key of the contract.
+
+    Parameters
+    ----------
+    outcome : {"PASS", "FAIL", "ERROR", "ABORTED"}
+        The run's outcome.
+    software_version, scenario : str
+        fineseek's version; the scenario's name or file path.
+    started_utc, finished_utc : str
+        ISO 8601 UTC timestamps of the run.
+    error : str, optional
+        One line describing why the run ended in ERROR, FAIL or ABORTED.
+    board, firmware : str, optional
+        Board identification and firmware version as the board reported them.
+    sections : mapping, optional
+        Result sections by name (see :data:`SECTIONS`); missing sections become ``null``.
+    durations_s : mapping, optional
+        Wall time of each step in seconds.
+    measurements : mapping, optional
+        Declared measurements by name (``value``, ``unit``, ``low``, ``high``, ``pass``,
+        ``step``, ``doc``).
+    extra : mapping, optional
+        Additional top-level keys (must not collide with the contract's).
+
+    Returns
+    -------
+    dict
+        The summary, not yet validated (:func:`write_summary` validates).
+    """
+    sections = dict(sections or {})
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        raise ValueError(f"unknown summary section(s): {', '.join(sorted(unknown))}")
+    data: dict[str, Any] = {
+        "schema_version": SCHEMA_VERSION,
+        "outcome": outcome,
+        "error": error,
+        "software_version": software_version,
+        "scenario": scenario,
+        "board": board,
+        "firmware": firmware,
+        "started_utc": started_utc,
+        "finished_utc": finished_utc,
+    }
+    for name in SECTIONS:
+        data[name] = sections.get(name)
+    data["durations_s"] = dict(durations_s or {})
+    data["measurements"] = {k: dict(v) for k, v in (measurements or {}).items()}
+    for key, value in (extra or {}).items():
+        if key in data:
+            raise ValueError(f"extra summary key {key!r} collides with the contract")
+        data[key] = value
+    return to_jsonable(data)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` to ``path`` so that readers see the old file or the new one, never half.
+
+    The text goes to a temporary file in the same directory, is flushed to disk, and then
+    replaces ``path`` with :func:`os.replace` (atomic on POSIX and Windows).
+
+    Returns
+    -------
+    pathlib.Path
+        The written path.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_summary(path: str | os.PathLike[str], summary: Mapping[str, Any]) -> Path:
+    """Validate ``summary`` and write it as JSON to ``path``, atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        Destination, normally ``RUN_DIR/summary.json``. Its directory must exist.
+    summary : mapping
+        A summary (see :func:`build_summary`); numpy values are converted.
+
+    Returns
+    -------
+    pathlib.Path
+        The written path.
+
+    Raises
+    ------
+    SummaryError
+        When the summary breaks the contract; nothing is written then.
+    """
+    data = to_jsonable(summary)
+    validate_summary(data)
+    text = json.dumps(data, indent=2, allow_nan=False) + "\n"
+    return atomic_write_text(path, text)
+
+
+def read_summary(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and validate a ``summary.json``.
+
+    Parameters
+    ----------
+    path : path-like
+        The summary file.
+
+    Returns
+    -------
+    dict
+        The decoded summary.
+
+    Raises
+    ------
+    SummaryError
+        One line naming the file and the problem: missing, unreadable, not JSON, or the key
+        that breaks the contract.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SummaryError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SummaryError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise SummaryError(
+            f"{path}: not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
+        ) from None
+    except ValueError as exc:
+        raise SummaryError(f"{path}: {exc}") from None
+    try:
+        _validate(data)
+    except _Invalid as exc:
+        raise SummaryError(f"{path}: {exc}") from None
+    return data
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"not valid JSON ({name} is not a JSON number)")
