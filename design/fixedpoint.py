@@ -1,0 +1,505 @@
+"""The board's fixed-point controller: its format, a realization of a discrete controller in
+that format, and a bit-exact integer reference of the board's DF1 cascade.
+
+The arithmetic is the contract of ``docs/dsp_format.md`` ("FSQ29-DF1"). ``design`` does not
+import ``protocol``: :class:`BoardFormat` restates the same numbers as plain fields (the bench
+builds one from the board's identification block and converts a :class:`QuantizedController`
+into the protocol's ``FixedPointController``, field for field).
+
+Units. ``C_phys(z)`` is the controller in V per m/s (u_f = C_phys (v_r - v_m)). The board
+runs the dimensionless ``C_code(z) = C_phys(z) * vm_lsb_m_s / dac_lsb_v`` (DAC LSB per v_m-ADC
+LSB). Internal signals are integers with ``signal_frac`` fractional bits, in v_m-ADC LSB.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import scipy.signal as sig
+
+from design.errors import DesignError
+
+log = logging.getLogger(__name__)
+
+
+class FixedPointError(DesignError):
+    """A controller cannot be realized in (or does not fit) the board's integer format."""
+
+
+@dataclass(frozen=True)
+class BoardFormat:
+    """The board's converters, loop timing and integer controller format.
+
+    Defaults are the emulated board's (``docs/dsp_format.md``); a real board reports its own
+    values in its identification block.
+
+    Attributes
+    ----------
+    name : str
+        Format identifier (``FSQ29-DF1``).
+    coef_bits, coef_frac : int
+        Coefficient word and its fractional bits (Q2.29: range [-4, 4)).
+    shift_min, shift_max : int
+        Range of the per-section numerator shift.
+    max_sections : int
+        Second-order sections the board runs.
+    gain_frac : int
+        Fractional bits of the int32 gain register (Q15.16).
+    signal_frac : int
+        Fractional bits of internal int32 signals, in converter LSB.
+    acc_bits : int
+        Accumulator width (64).
+    dac_bits : int
+        Controller output DAC width.
+    adc_bits : int
+        Width of the v_m and u_f ADCs.
+    vm_full_scale_m_s : float
+        v_m ADC range is +- this, m/s.
+    uf_full_scale_v : float
+        u_f ADC and DAC range is +- this, V.
+    loop_rate_hz : float
+        Controller update rate, Hz.
+    delay_ticks : int
+        Computation delay: the DAC applies the value computed this many ticks earlier.
+    """
+
+    name: str = "FSQ29-DF1"
+    coef_bits: int = 32
+    coef_frac: int = 29
+    shift_min: int = -16
+    shift_max: int = 16
+    max_sections: int = 4
+    gain_frac: int = 16
+    signal_frac: int = 16
+    acc_bits: int = 64
+    dac_bits: int = 16
+    adc_bits: int = 12
+    vm_full_scale_m_s: float = 0.2
+    uf_full_scale_v: float = 0.25
+    loop_rate_hz: float = 500_000.0
+    delay_ticks: int = 1
+
+    @classmethod
+    def from_dict(cls, values: dict) -> BoardFormat:
+        """Build from a mapping (e.g. the board's identification), rejecting unknown keys."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise FixedPointError(f"unknown board format key(s): {', '.join(unknown)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @property
+    def vm_lsb_m_s(self) -> float:
+        """v_m ADC LSB, m/s."""
+        return self.vm_full_scale_m_s / 2 ** (self.adc_bits - 1)
+
+    @property
+    def uf_lsb_v(self) -> float:
+        """u_f ADC LSB, V."""
+        return self.uf_full_scale_v / 2 ** (self.adc_bits - 1)
+
+    @property
+    def dac_lsb_v(self) -> float:
+        """DAC LSB, V."""
+        return self.uf_full_scale_v / 2 ** (self.dac_bits - 1)
+
+    @property
+    def code_per_phys(self) -> float:
+        """C_code / C_phys: DAC LSB per v_m-ADC LSB for one V/(m/s)."""
+        return self.vm_lsb_m_s / self.dac_lsb_v
+
+    @property
+    def sample_time_s(self) -> float:
+        return 1.0 / self.loop_rate_hz
+
+    @property
+    def one(self) -> int:
+        """Coefficient 1.0."""
+        return 1 << self.coef_frac
+
+    @property
+    def coef_limit(self) -> float:
+        """Largest coefficient magnitude the word holds (exclusive), e.g. 4.0."""
+        return float(2 ** (self.coef_bits - 1 - self.coef_frac))
+
+    @property
+    def signal_limit_lsb(self) -> float:
+        """Largest internal signal magnitude, converter LSB (2^15 for int32 with 16 frac bits)."""
+        return float(2 ** (31 - self.signal_frac))
+
+    @property
+    def gain_limit(self) -> float:
+        """Largest gain register value (exclusive), e.g. 32768.0."""
+        return float(2 ** (31 - self.gain_frac))
+
+
+DEFAULT_BOARD = BoardFormat()
+
+
+@dataclass
+class QuantizedController:
+    """A controller in the board's integer format.
+
+    Attributes
+    ----------
+    sections : ndarray of int64, shape (n, 5)
+        ``b0 b1 b2 a1 a2`` per section, ``fmt.coef_frac`` fractional bits.
+    shifts : ndarray of int64, shape (n,)
+        Numerator shift per section (numerator gain ``2**shift``).
+    gain : int
+        Gain register, ``fmt.gain_frac`` fractional bits.
+    fmt : BoardFormat
+        The board the integers are for.
+    """
+
+    sections: np.ndarray
+    shifts: np.ndarray
+    gain: int
+    fmt: BoardFormat = field(default_factory=BoardFormat)
+
+    def __post_init__(self) -> None:
+        self.sections = np.asarray(self.sections, dtype=np.int64).reshape(-1, 5)
+        self.shifts = np.asarray(self.shifts, dtype=np.int64).reshape(-1)
+        self.gain = int(self.gain)
+        f = self.fmt
+        lo, hi = -(1 << (f.coef_bits - 1)), (1 << (f.coef_bits - 1)) - 1
+        if self.sections.shape[0] != self.shifts.shape[0]:
+            raise FixedPointError("sections and shifts differ in count")
+        if not 1 <= self.sections.shape[0] <= f.max_sections:
+            raise FixedPointError(
+                f"{self.sections.shape[0]} sections; the board runs 1..{f.max_sections}")
+        if self.sections.min() < lo or self.sections.max() > hi:
+            raise FixedPointError(f"a coefficient overflows the {f.coef_bits}-bit word")
+        if self.shifts.min() < f.shift_min or self.shifts.max() > f.shift_max:
+            raise FixedPointError(f"a section shift is outside {f.shift_min}..{f.shift_max}")
+        if not -(1 << 31) <= self.gain < (1 << 31):
+            raise FixedPointError("the gain register overflows its 32-bit word")
+
+    @property
+    def n_sections(self) -> int:
+        return int(self.sections.shape[0])
+
+    def sos_code(self) -> np.ndarray:
+        """Exact float SOS of ``C_code(z)`` (scipy layout), shifts and gain folded in."""
+        f = self.fmt
+        c = self.sections.astype(float) / f.one
+        sos = np.zeros((self.n_sections, 6))
+        sos[:, 0:3] = c[:, 0:3] * np.ldexp(1.0, self.shifts.astype(int))[:, None]
+        sos[:, 3] = 1.0
+        sos[:, 4:6] = c[:, 3:5]
+        sos[0, 0:3] *= self.gain / float(1 << f.gain_frac)
+        return sos
+
+    def sos_phys(self) -> np.ndarray:
+        """Float SOS of ``C_phys(z)`` in V per m/s."""
+        sos = self.sos_code()
+        sos[0, 0:3] /= self.fmt.code_per_phys
+        return sos
+
+    def zpk_phys(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Zeros, poles and gain of ``C_phys(z)`` (discrete, at the loop rate)."""
+        z, p, k = sig.sos2zpk(self.sos_phys())
+        return z, p, float(k)
+
+    def with_gain_factor(self, factor: float) -> QuantizedController:
+        """The same sections with the gain register multiplied by ``factor`` (rounded)."""
+        return QuantizedController(self.sections.copy(), self.shifts.copy(),
+                                   round(self.gain * factor), self.fmt)
+
+
+@dataclass(frozen=True)
+class Realization:
+    """A :class:`QuantizedController` and how much room it leaves.
+
+    Attributes
+    ----------
+    controller : QuantizedController
+    input_peak_lsb : float
+        The error amplitude the scaling was sized for, v_m-ADC LSB.
+    section_peak_gain : ndarray
+        Peak frequency gain from the cascade input to each section output.
+    section_l1_gain : ndarray
+        l1 norm of the impulse response from the cascade input to each section output (the
+        worst-case amplitude gain for any bounded input).
+    signal_margin_bits : float
+        ``log2(signal_limit / (input_peak * max l1 gain))``: bits before any section output can
+        overflow for any input bounded by ``input_peak_lsb``.
+    coef_margin_bits : float
+        ``log2(coef_limit / max |coefficient|)``.
+    gain_margin_bits : float
+        ``log2(gain_limit / |gain|)``.
+    max_coef_error : float
+        Largest absolute coefficient rounding error (after shifts), dimensionless.
+    """
+
+    controller: QuantizedController
+    input_peak_lsb: float
+    section_peak_gain: np.ndarray
+    section_l1_gain: np.ndarray
+    signal_margin_bits: float
+    coef_margin_bits: float
+    gain_margin_bits: float
+    max_coef_error: float
+
+    @property
+    def margin_bits(self) -> float:
+        """The smallest of the three margins."""
+        return min(self.signal_margin_bits, self.coef_margin_bits, self.gain_margin_bits)
+
+
+def _frequency_grid(n: int = 4000) -> np.ndarray:
+    """Normalized angular frequencies in (0, pi], log-spaced so that poles near z = 1 are
+    resolved, plus DC."""
+    return np.concatenate([[0.0], np.geomspace(1e-7, np.pi, n)])
+
+
+def _prefix_gains(sos: np.ndarray, n_impulse: int) -> tuple[np.ndarray, np.ndarray]:
+    w = _frequency_grid()
+    zinv = np.exp(-1j * w)
+    resp = np.ones_like(zinv)
+    peaks, l1s = [], []
+    imp = np.zeros(n_impulse)
+    imp[0] = 1.0
+    h = imp
+    for row in sos:
+        resp = resp * np.polyval(row[2::-1], zinv) / np.polyval(row[:2:-1], zinv)
+        h = sig.sosfilt(row[None, :], h)
+        peaks.append(np.max(np.abs(resp)))
+        l1s.append(np.sum(np.abs(h)))
+    return np.asarray(peaks), np.asarray(l1s)
+
+
+def _impulse_length(p: np.ndarray) -> int:
+    """Samples until the slowest pole has decayed by 1e-9."""
+    r = np.max(np.abs(p)) if p.size else 0.0
+    if r >= 1.0:
+        raise FixedPointError(f"controller pole on or outside the unit circle (|p| = {r:.9f})")
+    if r == 0.0:
+        return 16
+    return int(min(2_000_000, max(64, np.ceil(np.log(1e-9) / np.log(r)))))
+
+
+def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_BOARD,
+            input_peak_lsb: float | None = None) -> Realization:
+    """Realize a discrete controller ``C_phys(z)`` in the board's integer format.
+
+    The poles are paired with their nearest zeros into second-order sections (scipy's
+    ``zpk2sos``: poles nearest the unit circle last, where their large gain meets the smallest
+    signals). Each section is scaled so that the peak frequency gain from the cascade input to
+    its output is 1 (L-infinity scaling); the overall gain goes to the gain register. Each
+    numerator gets the shift that brings its largest coefficient into (1, 2], so that small
+    numerators keep their precision; denominators are rounded directly.
+
+    Parameters
+    ----------
+    z, p : ndarray
+        Zeros and poles of ``C_phys(z)`` at ``fmt.loop_rate_hz`` (complex pairs conjugate).
+    k : float
+        Gain of ``C_phys(z)`` in V per m/s (zpk gain, as scipy defines it).
+    fmt : BoardFormat
+        The board's format.
+    input_peak_lsb : float, optional
+        Error amplitude to size the margin for, v_m-ADC LSB; default ``2**adc_bits`` (the
+        reference and a full-scale v_m of opposite signs).
+
+    Returns
+    -------
+    Realization
+
+    Raises
+    ------
+    FixedPointError
+        If the controller is unstable, has too high an order, or does not fit the words.
+    """
+    z = np.atleast_1d(np.asarray(z, dtype=complex))
+    p = np.atleast_1d(np.asarray(p, dtype=complex))
+    if input_peak_lsb is None:
+        input_peak_lsb = float(2 ** fmt.adc_bits)
+    if p.size > 2 * fmt.max_sections or z.size > 2 * fmt.max_sections:
+        raise FixedPointError(f"controller order {max(p.size, z.size)} exceeds the board's "
+                              f"{2 * fmt.max_sections} ({fmt.max_sections} sections)")
+    if not np.isfinite(k) or k == 0.0:
+        raise FixedPointError(f"controller gain {k!r} is zero or not finite")
+    n_imp = _impulse_length(p)
+    k_code = k * fmt.code_per_phys
+    sos = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    peaks, _ = _prefix_gains(sos, 16)
+    scaled = sos.copy()
+    prev = 1.0
+    for i, m in enumerate(peaks):
+        scaled[i, 0:3] *= prev / m
+        prev = m
+    register = k_code * peaks[-1]
+    if abs(register) < 1.0:
+        # Keep the register's 16 fractional bits meaningful: move the gain into the last section.
+        scaled[-1, 0:3] *= register
+        register = 1.0
+    if abs(register) >= fmt.gain_limit:
+        raise FixedPointError(
+            f"controller gain {register:.4g} (DAC LSB per ADC LSB) exceeds the gain register")
+
+    sections = np.zeros((scaled.shape[0], 5), dtype=np.int64)
+    shifts = np.zeros(scaled.shape[0], dtype=np.int64)
+    max_err = 0.0
+    for i, row in enumerate(scaled):
+        b, a = row[0:3], row[4:6]
+        bmax = np.max(np.abs(b))
+        s = int(np.ceil(np.log2(bmax))) - 1 if bmax > 0 else 0
+        s = int(np.clip(s, fmt.shift_min, fmt.shift_max))
+        bm = b / 2.0**s
+        if np.max(np.abs(bm)) >= fmt.coef_limit or np.max(np.abs(a)) >= fmt.coef_limit:
+            q_int = fmt.coef_bits - 1 - fmt.coef_frac
+            raise FixedPointError(f"section {i} coefficients do not fit Q{q_int}.{fmt.coef_frac}"
+                                  " even with the shift range")
+        bq = np.round(bm * fmt.one)
+        aq = np.round(a * fmt.one)
+        max_err = max(max_err, float(np.max(np.abs(bq / fmt.one - bm)) * 2.0**s),
+                      float(np.max(np.abs(aq / fmt.one - a))))
+        sections[i, 0:3] = bq.astype(np.int64)
+        sections[i, 3:5] = aq.astype(np.int64)
+        shifts[i] = s
+    gain = round(register * (1 << fmt.gain_frac))
+    q = QuantizedController(sections, shifts, gain, fmt)
+
+    qsos = q.sos_code()
+    qsos[0, 0:3] /= q.gain / float(1 << fmt.gain_frac)  # section signals exclude the register
+    peak_gain, l1_gain = _prefix_gains(qsos, n_imp)
+    worst = input_peak_lsb * float(np.max(l1_gain))
+    coef_max = float(np.max(np.abs(sections))) / fmt.one
+    result = Realization(
+        controller=q,
+        input_peak_lsb=float(input_peak_lsb),
+        section_peak_gain=peak_gain,
+        section_l1_gain=l1_gain,
+        signal_margin_bits=float(np.log2(fmt.signal_limit_lsb / worst)),
+        coef_margin_bits=float(np.log2(fmt.coef_limit / coef_max)),
+        gain_margin_bits=float(np.log2(fmt.gain_limit / abs(register))),
+        max_coef_error=max_err,
+    )
+    log.info("realized %d sections: margins signal %.1f, coef %.1f, gain %.1f bits",
+             q.n_sections, result.signal_margin_bits, result.coef_margin_bits,
+             result.gain_margin_bits)
+    return result
+
+
+class CascadeState:
+    """The board's controller, tick by tick, in exact integer arithmetic.
+
+    This is the reference of ``docs/dsp_format.md``: error formation, DF1 sections with
+    numerator shifts, 64-bit accumulation (Python integers, checked against the accumulator
+    width), round half up, int32 saturation, the gain register and the saturating DAC.
+    It is meant for checks and simulations of a few hundred thousand ticks, not for speed.
+
+    Parameters
+    ----------
+    controller : QuantizedController
+    """
+
+    def __init__(self, controller: QuantizedController) -> None:
+        self.q = controller
+        f = controller.fmt
+        self._b = [tuple(int(v) for v in row[0:3]) for row in controller.sections]
+        self._a = [tuple(int(v) for v in row[3:5]) for row in controller.sections]
+        self._s = [int(s) for s in controller.shifts]
+        self._hist = [[0, 0, 0, 0] for _ in self._b]  # x1 x2 y1 y2
+        self._round = 1 << (f.coef_frac - 1)
+        self._frac = f.coef_frac
+        self._out_shift = f.gain_frac + f.signal_frac
+        self._out_round = 1 << (self._out_shift - 1)
+        self._dac_max = (1 << (f.dac_bits - 1)) - 1
+        self._acc_max = (1 << (f.acc_bits - 1)) - 1
+        self.peak = [0] * len(self._b)
+        self.saturations = 0
+        self.acc_overflows = 0
+
+    @staticmethod
+    def sat32(v: int) -> int:
+        return -(1 << 31) if v < -(1 << 31) else (1 << 31) - 1 if v > (1 << 31) - 1 else v
+
+    def reset(self) -> None:
+        self._hist = [[0, 0, 0, 0] for _ in self._b]
+
+    def step(self, e: int) -> int:
+        """Run one tick.
+
+        Parameters
+        ----------
+        e : int
+            The error ``r - (c_vm << signal_frac) + inj``, already saturated to int32.
+
+        Returns
+        -------
+        int
+            The DAC code.
+        """
+        x = e
+        for i in range(len(self._b)):
+            b0, b1, b2 = self._b[i]
+            a1, a2 = self._a[i]
+            h = self._hist[i]
+            num = b0 * x + b1 * h[0] + b2 * h[1]
+            s = self._s[i]
+            num = num << s if s >= 0 else num >> -s
+            acc = num - (a1 * h[2] + a2 * h[3])
+            if abs(acc) > self._acc_max:
+                self.acc_overflows += 1
+            y = (acc + self._round) >> self._frac
+            ys = self.sat32(y)
+            if ys != y:
+                self.saturations += 1
+            h[1], h[0] = h[0], x
+            h[3], h[2] = h[2], ys
+            if abs(ys) > self.peak[i]:
+                self.peak[i] = abs(ys)
+            x = ys
+        out = (self.q.gain * x + self._out_round) >> self._out_shift
+        return -self._dac_max - 1 if out < -self._dac_max - 1 else min(out, self._dac_max)
+
+
+def error_input(vm_codes: np.ndarray, reference: np.ndarray | None = None,
+                injection: np.ndarray | None = None,
+                fmt: BoardFormat = DEFAULT_BOARD) -> np.ndarray:
+    """The board's error signal ``sat32(r - (c_vm << signal_frac) + inj)`` as int64.
+
+    Parameters
+    ----------
+    vm_codes : ndarray of int
+        v_m ADC codes.
+    reference, injection : ndarray of int, optional
+        Reference and injection in v_m-ADC LSB with ``signal_frac`` fractional bits.
+    """
+    e = -(np.asarray(vm_codes, dtype=np.int64) << fmt.signal_frac)
+    if reference is not None:
+        e = e + np.asarray(reference, dtype=np.int64)
+    if injection is not None:
+        e = e + np.asarray(injection, dtype=np.int64)
+    return np.clip(e, -(1 << 31), (1 << 31) - 1)
+
+
+def run_cascade(controller: QuantizedController, e: np.ndarray) -> tuple[np.ndarray, CascadeState]:
+    """Run the integer controller over an error sequence.
+
+    Parameters
+    ----------
+    controller : QuantizedController
+    e : ndarray of int
+        Error signal (int32 range, ``signal_frac`` fractional bits, v_m-ADC LSB).
+
+    Returns
+    -------
+    dac : ndarray of int64
+        DAC codes, one per input sample (before the computation delay).
+    state : CascadeState
+        Final state, with per-section peak magnitudes and saturation counts.
+    """
+    st = CascadeState(controller)
+    out = np.empty(len(e), dtype=np.int64)
+    step = st.step
+    for n, v in enumerate(np.asarray(e, dtype=np.int64).tolist()):
+        out[n] = step(v)
+    return out, st
