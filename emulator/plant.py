@@ -1,0 +1,82 @@
+"""The true driver + fine actuator as a continuous state space and its exact ZOH discretization.
+
+State ``x = [i_c, q, w]``: ``i_c`` the driver's low-pass output current (A) before its clip,
+and the actuator in controllable form,
+
+    di_c/dt = wc (kv u - i_c)           (driver: kv wc / (s + wc), u the DAC voltage, V)
+    dq/dt   = w
+    dw/dt   = i - alpha w - beta q       (i = clip(i_c, +-current_limit_a))
+    v_f     = k w                        (m/s);   the displacement is x_f = k q (m)
+
+so that ``v_f / i = k s / (s^2 + alpha s + beta)``, eq. (1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from emulator.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class PlantMatrices:
+    """Exact zero-order-hold matrices for one loop tick.
+
+    Attributes
+    ----------
+    ad3, bd3 : ndarray
+        ``x[n+1] = ad3 x[n] + bd3 u[n]`` for the full state when the current stays in its limit.
+    drv_a, drv_b : float
+        The driver alone: ``i_c[n+1] = drv_a i_c[n] + drv_b u[n]``.
+    ad2, bd2 : ndarray
+        The actuator alone with a current held over the tick: ``[q, w][n+1] = ad2 [q, w] +
+        bd2 i`` (used while the driver is clipping).
+    k : float
+        Actuator gain, v_f = k w.
+    current_limit_a : float
+        Driver output clip (A).
+    """
+
+    ad3: np.ndarray
+    bd3: np.ndarray
+    drv_a: float
+    drv_b: float
+    ad2: np.ndarray
+    bd2: np.ndarray
+    k: float
+    current_limit_a: float
+
+
+def continuous_state_space(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C)`` of driver + actuator from DAC voltage (V) to v_f (m/s), without the clip."""
+    a, d = scenario.actuator, scenario.driver
+    wc = 2.0 * np.pi * d.cutoff_hz
+    A = np.array([[-wc, 0.0, 0.0],
+                  [0.0, 0.0, 1.0],
+                  [1.0, -a.beta, -a.alpha]])
+    B = np.array([wc * d.kv, 0.0, 0.0])
+    C = np.array([0.0, 0.0, a.k])
+    return A, B, C
+
+
+def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A * dt
+    M[:n, n] = B * dt
+    E = expm(M)
+    return E[:n, :n], E[:n, n]
+
+
+def zoh_matrices(scenario: Scenario) -> PlantMatrices:
+    """Exact ZOH discretization at the loop rate (matrix exponential of the augmented system)."""
+    A, B, _ = continuous_state_space(scenario)
+    dt = scenario.tick_s
+    ad3, bd3 = _zoh(A, B, dt)
+    ad2, bd2 = _zoh(A[1:, 1:], np.array([0.0, 1.0]), dt)
+    return PlantMatrices(ad3=ad3, bd3=bd3, drv_a=float(ad3[0, 0]), drv_b=float(bd3[0]),
+                         ad2=ad2, bd2=bd2, k=scenario.actuator.k,
+                         current_limit_a=scenario.driver.current_limit_a)

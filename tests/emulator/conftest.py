@@ -1,0 +1,8 @@
+import pytest
+
+from emulator import Scenario
+
+
+@pytest.fixture(scope="session")
+def scenario() -> Scenario:
+    return Scenario.default()
