@@ -231,7 +231,7 @@ class Item:
         """Raise :class:`MemoryMapError` if any of ``values`` is not finite or is out of limits."""
         if self.is_string:
             return
-        v = np.asarray(values, dtype=float)
+        v = np.asarray(values, dtype=float).reshape(-1)
         if not np.all(np.isfinite(v)):
             raise MemoryMapError(f"{self.name}: value is not finite")
         if np.any(v < self.minimum) or np.any(v > self.maximum):
@@ -536,3 +536,4 @@ def parse_boot_record(data: bytes) -> tuple[int, int] | None:
     if magic != BOOT_MAGIC or crc != zlib.crc32(bytes(data[:12])) or bank not in (1, 2):
         return None
     return bank, seq
+

@@ -1,0 +1,194 @@
+"""The emulated board as a running device: firmware + XCP slave core + a transport, served in a
+background thread. This is what ``fineseek emulate`` runs in its own process, what the tests
+run in-process on python-can's virtual bus, and what the bench starts as its embedded board.
+
+>>> import can
+>>> from emulator.board import serve_can_board
+>>> bus = can.Bus(interface="virtual", channel="demo", receive_own_messages=False)
+>>> with serve_can_board(bus) as board:   # doctest: +SKIP
+...     ...                                # a Master on another virtual Bus talks to it
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from emulator.firmware import Firmware
+from emulator.scenario import Scenario
+from protocol.a2l import LinkDescription, write_a2l
+from protocol.can_transport import CanIds, CanTransport
+from protocol.memory_map import BOARD_MAP
+from protocol.slave_core import SlaveConfig, XcpSlave
+from protocol.sxi import SerialTransport, SxiFraming
+from protocol.transport import SlaveServer
+from protocol.wire_time import WireTimeModel
+
+log = logging.getLogger(__name__)
+
+#: MAX_CTO = MAX_DTO per transport: one classic CAN frame, one CAN FD frame, an SxI packet
+MAX_CTO = {"can": 8, "canfd": 64, "sxi": 255}
+
+
+@dataclass(frozen=True)
+class BoardLink:
+    """How the board is reached, for ``endpoint:`` lines and the A2L's IF_DATA."""
+
+    kind: str            # "can", "canfd" or "sxi"
+    endpoint: str        # what to pass to the bench
+    bitrate: float       # CAN arbitration bit rate or SxI baud rate, bit/s
+    data_bitrate: float | None = None
+
+
+class Board:
+    """A running emulated board; stop it with :meth:`stop` (or use it as a context manager).
+
+    Parameters
+    ----------
+    firmware : Firmware
+        The board model.
+    server : SlaveServer
+        The thread serving the XCP slave on its transport.
+    link : BoardLink
+        What the board is reachable on.
+    """
+
+    def __init__(self, firmware: Firmware, server: SlaveServer, link: BoardLink) -> None:
+        self.firmware = firmware
+        self.server = server
+        self.link = link
+
+    @property
+    def slave(self) -> XcpSlave:
+        """The XCP slave core (its session state, for tests)."""
+        return self.server.slave
+
+    @property
+    def running(self) -> bool:
+        """Whether the serving thread is alive."""
+        return self.server.running
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop serving, abort a running capture, release the transport."""
+        self.server.stop(timeout)
+        self.firmware.close()
+        try:
+            self.server.transport.close()
+        except Exception:  # a transport that is already gone is fine here
+            log.debug("transport close failed", exc_info=True)
+        log.info("board stopped (%s)", self.link.endpoint)
+
+    def __enter__(self) -> Board:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def slave_config(kind: str) -> SlaveConfig:
+    """The board's XCP communication properties on transport ``kind``."""
+    cto = MAX_CTO[kind]
+    return SlaveConfig(max_cto=cto, max_dto=cto, slave_block_mode=True, master_block_mode=True,
+                       max_bs=255, min_st_100us=0)
+
+
+def link_description(link: BoardLink, ids: CanIds | None = None) -> LinkDescription:
+    """The A2L IF_DATA parameters for ``link``."""
+    ids = ids or CanIds()
+    extended = 0x8000_0000 if ids.extended else 0
+    fd = link.kind == "canfd"
+    kw = dict(can_id_master=ids.master_to_slave | extended,
+              can_id_slave=ids.slave_to_master | extended,
+              max_cto_can=MAX_CTO["canfd" if fd else "can"], max_cto_sxi=MAX_CTO["sxi"])
+    if link.kind in ("can", "canfd"):
+        kw.update(can_bitrate=int(link.bitrate))
+        if fd:
+            kw.update(can_fd_data_bitrate=int(link.data_bitrate or link.bitrate), can_max_dlc=64)
+    else:
+        kw.update(sxi_baudrate=int(link.bitrate))
+    return LinkDescription(**kw)
+
+
+def _firmware(scenario: Scenario | None, realtime: bool, link: BoardLink,
+              ids: CanIds | None = None) -> Firmware:
+    text = write_a2l(BOARD_MAP, link_description(link, ids))
+    return Firmware(scenario, realtime=realtime, a2l_text=text)
+
+
+def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
+                    ids: CanIds | None = None, realtime: bool = False,
+                    bitrate: float = 1_000_000.0, data_bitrate: float | None = None,
+                    pad_byte: int = 0x55, endpoint: str | None = None) -> Board:
+    """Serve a new emulated board on a python-can ``bus`` (any interface) in a thread.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bus; the caller owns it (the board does not shut it down).
+    scenario : Scenario, optional
+        The drive (default: built-in).
+    fd : bool
+        CAN FD frames (MAX_CTO 64) instead of classic CAN (MAX_CTO 8).
+    ids : CanIds, optional
+        Identifiers (default 0x7F0 master->slave, 0x7F1 slave->master, 11-bit).
+    realtime : bool
+        Spend wire time (at ``bitrate`` / ``data_bitrate``) and pace physics to wall time.
+    bitrate, data_bitrate : float
+        Arbitration and CAN FD data-phase bit rates, bit/s (wire time and the A2L).
+    pad_byte : int
+        Pad byte of classic CAN frames.
+    endpoint : str, optional
+        Description of where the board is, for logs and ``fineseek emulate``.
+
+    Returns
+    -------
+    Board
+        Already serving.
+    """
+    kind = "canfd" if fd else "can"
+    link = BoardLink(kind, endpoint or f"can:{getattr(bus, 'channel_info', bus)}", bitrate,
+                     data_bitrate if fd else None)
+    firmware = _firmware(scenario, realtime, link, ids)
+    slave = XcpSlave(firmware, slave_config(kind))
+    wire = (WireTimeModel(kind=kind, bitrate=bitrate, data_bitrate=data_bitrate if fd else None,
+                          extended_id=bool(ids and ids.extended)) if realtime else None)
+    transport = CanTransport(bus, ids, role="slave", fd=fd, pad_byte=pad_byte, wire=wire)
+    server = SlaveServer(transport, slave, name="board-can").start()
+    log.info("emulated board serving XCP on CAN%s (%s)", " FD" if fd else "", link.endpoint)
+    return Board(firmware, server, link)
+
+
+def serve_serial_board(port, *, scenario: Scenario | None = None,
+                       framing: SxiFraming | None = None, baudrate: int = 921_600,
+                       realtime: bool = False, endpoint: str | None = None) -> Board:
+    """Serve a new emulated board on a serial port (pyserial object or URL) in a thread.
+
+    Parameters
+    ----------
+    port : serial.SerialBase or str
+        An open port or a pyserial URL/device (a pty path, ``socket://``, ``loop://``).
+    scenario : Scenario, optional
+        The drive (default: built-in).
+    framing : SxiFraming, optional
+        SxI framing (default: 16-bit LEN + 16-bit CTR header, 16-bit checksum).
+    baudrate : int
+        Baud rate, bit/s (opening a URL, wire time and the A2L).
+    realtime : bool
+        Spend wire time and pace physics to wall time.
+    endpoint : str, optional
+        Description of where the board is.
+
+    Returns
+    -------
+    Board
+        Already serving.
+    """
+    link = BoardLink("sxi", endpoint or f"serial:{port if isinstance(port, str) else port.name}",
+                     baudrate)
+    firmware = _firmware(scenario, realtime, link)
+    slave = XcpSlave(firmware, slave_config("sxi"))
+    wire = WireTimeModel(kind="sxi", bitrate=baudrate) if realtime else None
+    transport = SerialTransport(port, framing, baudrate=baudrate, wire=wire)
+    server = SlaveServer(transport, slave, name="board-sxi").start()
+    log.info("emulated board serving XCP on SxI (%s)", link.endpoint)
+    return Board(firmware, server, link)
