@@ -1,0 +1,175 @@
+"""Fit of the performance weight W(s) slightly above the minimum open-loop gain.
+
+The weight is
+
+    W(s) = g prod_{i<n} (s + z_i) / prod_{i<=n} (s + p_i),     z_i, p_i, g > 0
+
+of order ``n <= max_order`` with real zeros and poles: stable and minimum phase by
+construction, relative degree one (it rolls off as 1/s above its band, so the synthesis is not
+asked for loop gain above the loop bandwidth). The fit solves
+
+    minimize    mean over a log-frequency grid of ln sqrt(|W|^2 + eps^2) ("as small as possible";
+                eps = 0.05: below that a weight asks nothing of the loop, so shrinking it further
+                buys nothing and would only push roots to 0 or infinity)
+    subject to  |W(j w_k)| >= (1 + margin) L_min(w_k)  at the points that matter
+                |W(0)| <= dc_max                        (S(0) = 1 is forced by the plant's
+                                                          zero at s = 0, so gamma >= |W(0)|)
+
+in the logarithms of ``g, z_i, p_i`` with SLSQP, every root kept inside the objective band (a
+decade below the lowest to a decade above the highest point that matters), from several
+starting shapes for every order up to ``max_order``; the best feasible fit wins. The paper's
+eq. (15) is one member of this family (order 3, real roots), so a fit to the same data can be
+compared with it directly.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import control
+import numpy as np
+from scipy.optimize import minimize
+
+from design.errors import DesignError
+from design.lmin import LoopGainRequirement
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class WeightFit:
+    """A fitted weight.
+
+    Attributes
+    ----------
+    weight : control.TransferFunction
+    zeros_rad_s, poles_rad_s : ndarray
+        Positive numbers: W has zeros at -z_i, poles at -p_i (rad/s).
+    gain : float
+    objective : float
+        :func:`weight_objective` over the objective band (lower is a smaller weight).
+    min_ratio : float
+        ``min |W(j w_k)| / L_min(w_k)`` over the points that matter.
+    """
+
+    weight: control.TransferFunction
+    zeros_rad_s: np.ndarray
+    poles_rad_s: np.ndarray
+    gain: float
+    objective: float
+    min_ratio: float
+
+    @property
+    def order(self) -> int:
+        return int(self.poles_rad_s.size)
+
+
+EPS = 0.05
+
+
+def weight_objective(weight: control.LTI, f_lo_hz: float, f_hi_hz: float,
+                     n: int = 200) -> float:
+    """Mean of ``ln sqrt(|W(j 2 pi f)|^2 + eps^2)`` over a log grid, ``f_lo_hz..f_hi_hz``."""
+    f = np.geomspace(f_lo_hz, f_hi_hz, n)
+    mag = np.abs(np.squeeze(weight(2j * np.pi * f)))
+    return float(np.mean(0.5 * np.log(mag**2 + EPS**2)))
+
+
+def _objective(theta: np.ndarray, n: int, w: np.ndarray) -> float:
+    return float(np.mean(0.5 * np.log(np.exp(2 * _log_mag(theta, n, w)) + EPS**2)))
+
+
+def objective_band(req: LoopGainRequirement) -> tuple[float, float]:
+    """Objective band: a decade below the lowest to a decade above the highest point."""
+    return float(req.freq_hz.min()) / 10.0, float(req.freq_hz.max()) * 10.0
+
+
+def _log_mag(theta: np.ndarray, n: int, w: np.ndarray) -> np.ndarray:
+    lg, lz, lp = theta[0], theta[1:n], theta[n:2 * n]
+    s = 1j * w[:, None]
+    return (lg + np.sum(np.log(np.abs(s + np.exp(lz)[None, :])), axis=1)
+            - np.sum(np.log(np.abs(s + np.exp(lp)[None, :])), axis=1))
+
+
+def _log_dc(theta: np.ndarray, n: int) -> float:
+    return float(theta[0] + np.sum(theta[1:n]) - np.sum(theta[n:2 * n]))
+
+
+def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 4,
+               dc_max: float = 0.5, floor: float = 0.5) -> WeightFit:
+    """Fit W(s) above ``(1 + margin) L_min`` where L_min matters.
+
+    Parameters
+    ----------
+    req : LoopGainRequirement
+        L_min (e.g. at the rotation harmonics).
+    margin : float
+        Relative margin over L_min.
+    max_order : int
+        Highest order tried (1..max_order).
+    dc_max : float
+        Bound on |W(0)| (< 1: the synthesis cannot reach gamma < |W(0)|).
+    floor : float
+        Points with L_min below this do not matter (:meth:`LoopGainRequirement.mattering`).
+
+    Raises
+    ------
+    DesignError
+        No point matters, bad parameters, or no order reaches the requirement.
+    """
+    if not 1 <= max_order <= 8:
+        raise DesignError(f"max_order must be 1..8, got {max_order}")
+    if not 0 < dc_max < 1:
+        raise DesignError(f"dc_max must be in (0, 1), got {dc_max}")
+    if margin < 0:
+        raise DesignError(f"margin must be >= 0, got {margin}")
+    pts = req.mattering(floor)
+    if pts.freq_hz.size == 0:
+        raise DesignError(f"L_min is below {floor} everywhere: no weight is needed")
+    w_k = 2 * np.pi * pts.freq_hz
+    target = np.log((1 + margin) * pts.l_min)
+    f_lo, f_hi = objective_band(pts)
+    w_obj = 2 * np.pi * np.geomspace(f_lo, f_hi, 200)
+    w_first, w_last = w_k.min(), w_k.max()
+    root_bounds = (float(np.log(2 * np.pi * f_lo)), float(np.log(2 * np.pi * f_hi)))
+    best: tuple[float, np.ndarray, int] | None = None
+    for n in range(1, max_order + 1):
+        for z_lo, p_spread in ((0.1, 1.0), (0.3, 2.0), (0.03, 0.5), (0.2, 4.0)):
+            zs = np.geomspace(w_first * z_lo, w_first * z_lo * 4, n - 1) if n > 1 else []
+            ps = np.geomspace(w_first * p_spread, max(w_last, w_first) * p_spread, n)
+            theta0 = np.concatenate([[0.0], np.log(zs), np.log(ps)])
+            # the gain that lifts the shape onto the highest requirement
+            theta0[0] = float(np.max(target - _log_mag(theta0, n, w_k)))
+            theta0[1:] = np.clip(theta0[1:], *root_bounds)
+            theta0[0] = float(np.max(target - _log_mag(theta0, n, w_k)))
+            res = minimize(
+                _objective, theta0, args=(n, w_obj), method="SLSQP",
+                bounds=[(None, None)] + [root_bounds] * (2 * n - 1),
+                constraints=[
+                    {"type": "ineq", "fun": lambda th, n=n: _log_mag(th, n, w_k) - target},
+                    {"type": "ineq", "fun": lambda th, n=n: np.log(dc_max) - _log_dc(th, n)},
+                ],
+                options={"maxiter": 400, "ftol": 1e-10})
+            th = res.x
+            ok = (np.all(_log_mag(th, n, w_k) - target >= -1e-6)
+                  and _log_dc(th, n) <= np.log(dc_max) + 1e-6 and np.all(np.isfinite(th)))
+            if ok and (best is None or res.fun < best[0] - 1e-9):
+                best = (float(res.fun), th, n)
+    if best is None:
+        raise DesignError(
+            f"no weight of order <= {max_order} reaches (1 + {margin}) L_min with "
+            f"|W(0)| <= {dc_max}: L_min rises too steeply from DC (L_min max "
+            f"{pts.l_min.max():.3g} at {pts.freq_hz[np.argmax(pts.l_min)]:.1f} Hz)")
+    _, th, n = best
+    z = np.exp(th[1:n])
+    p = np.exp(th[n:2 * n])
+    g = float(np.exp(th[0]))
+    num = g * np.poly(-z) if z.size else np.array([g])
+    wtf = control.tf(np.real(num), np.real(np.poly(-p)))
+    ratio = np.abs(np.squeeze(wtf(1j * w_k))) / pts.l_min
+    fit = WeightFit(wtf, np.sort(z), np.sort(p), g, weight_objective(wtf, f_lo, f_hi),
+                    float(ratio.min()))
+    log.info("weight fit: order %d, |W(0)| %.3f, min |W|/L_min %.3f", n,
+             float(np.abs(wtf(0))), fit.min_ratio)
+    return fit
