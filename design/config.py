@@ -86,7 +86,7 @@ class SynthesisOptions:
     time_scale_rad_s : float
         Frequency unit of the scaled problem [rad/s].
     max_sensitivity : float
-        Bound on ``||S||inf`` in implementable mode [-].
+        Bound on ``||S||inf`` in implementable mode [-]; 0 leaves it out of the LMI.
     delay_margin : float
         Safety factor on the unmodelled lag in implementable mode [-].
     noise_crest : float
@@ -102,10 +102,10 @@ class SynthesisOptions:
     implementable: bool = True
     lambda_min: float = 1e-4
     lambda_max: float = 1e2
-    lambda_tolerance: float = 0.02
+    lambda_tolerance: float = 0.05
     backoff: float = 0.03
-    time_scale_rad_s: float = 1e4
-    max_sensitivity: float = 2.0
+    time_scale_rad_s: float = 1e3
+    max_sensitivity: float = 0.0
     delay_margin: float = 2.0
     noise_crest: float = 4.0
     samples: int = 64
@@ -121,9 +121,9 @@ class SynthesisOptions:
                 raise ConfigError(f"synthesis.{name} must be > 0, got {getattr(self, name)}")
         if not self.backoff >= 0.0:
             raise ConfigError(f"synthesis.backoff must be >= 0, got {self.backoff}")
-        if not self.max_sensitivity > 1.0:
-            raise ConfigError("synthesis.max_sensitivity must be > 1 (S(0) = 1 for this plant), "
-                              f"got {self.max_sensitivity}")
+        if not (self.max_sensitivity == 0.0 or self.max_sensitivity > 1.0):
+            raise ConfigError("synthesis.max_sensitivity must be 0 (off) or > 1 (S(0) = 1 for "
+                              f"this plant), got {self.max_sensitivity}")
         if self.samples < 0:
             raise ConfigError(f"synthesis.samples must be >= 0, got {self.samples}")
 
