@@ -282,7 +282,7 @@ class SxiDeframer:
         f = self.framing
         packets: list[bytes] = []
         for byte in data:
-            if byte == f.sync:
+            if byte == f.sync and not self._escaping:
                 if self._buffer:
                     self._error("length", f"SYNC inside a frame, dropped {len(self._buffer)} B")
                 self.reset()
@@ -331,7 +331,8 @@ class SerialTransport:
     wire : WireTimeModel or None
         Spend 10 bit times per byte sent at the baud rate.
     pacer : WirePacer or None
-        This direction's wire clock.
+        The line's wire clock; in one process, share it with the other end (XCP is
+        request/response, so command and response never overlap).
     inter_byte_timeout_s : float
         Receiver resynchronization timeout, s.
     poll_s : float

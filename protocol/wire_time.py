@@ -8,17 +8,19 @@ the CRC delimiter run at the data bit rate. For SxI every byte costs 10 bit time
 8 data, stop) at the baud rate.
 
 :class:`WirePacer` spends that time against a monotonic deadline: a frame starts when the
-wire is free (or now, if the wire has been idle), and the sender sleeps until the frame
-would have left the wire. Successive frames chain on the previous deadline, so the
-sleeping's own overshoot does not accumulate. Share one pacer between master and slave
-transports that sit on the same CAN bus (in one process) to model the half-duplex bus; give
-each direction of a serial line its own.
+wire is free (or now, if the wire has been idle), successive frames chain on the previous
+deadline, and the sender sleeps only when that schedule runs ahead of the clock, so the
+sleeping's own overshoot does not accumulate. Share one pacer between the master and slave
+ends in one process: on CAN that is the half-duplex bus; on a serial line it serializes
+command and response, which is exact for XCP's request/response traffic (no interleaved
+mode).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 __all__ = ["WireTimeModel", "WirePacer", "can_dlc_length", "CAN_FD_LENGTHS"]
@@ -161,37 +163,49 @@ class WireTimeModel:
 class WirePacer:
     """Spend wire time against a monotonic deadline (thread-safe).
 
+    The pacer keeps the time at which the wire becomes free. A frame starts then (or now,
+    if the wire has been idle) and moves that time on by its duration. The sender sleeps
+    only when the wire's schedule runs more than ``max_lead_s`` ahead of the clock, so the
+    sleep's own overshoot (hundreds of microseconds on a loaded host) is absorbed by the
+    lead instead of accumulating: over any stretch longer than the lead, no more data pass
+    than the wire could carry, and a host slower than the wire shows as idle wire.
+
     Parameters
     ----------
-    idle_tolerance_s : float
-        A frame offered less than this after the wire became free is taken as queued
-        back to back (the sender's scheduling jitter, not an idle wire), s.
+    max_lead_s : float
+        How far a frame may be handed over ahead of its modelled end on the wire, s.
     clock, sleep : callables
         Injected for tests (default ``time.monotonic`` and ``time.sleep``).
     """
 
     def __init__(
         self,
-        idle_tolerance_s: float = 0.0005,
-        clock=time.monotonic,
-        sleep=time.sleep,
+        max_lead_s: float = 0.002,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        self.idle_tolerance_s = idle_tolerance_s
+        if max_lead_s < 0:
+            raise ValueError(f"max_lead_s must be >= 0, got {max_lead_s}")
+        self.max_lead_s = max_lead_s
         self._clock = clock
         self._sleep = sleep
-        self._free_at = 0.0
+        self._free_at = -float("inf")
         self._lock = threading.Lock()
         self.busy_s = 0.0  #: total wire time spent, s
 
+    @property
+    def free_at(self) -> float:
+        """Monotonic time at which the wire's last frame ends."""
+        return self._free_at
+
     def spend(self, seconds: float) -> None:
-        """Occupy the wire for ``seconds`` and return when the frame has left it."""
+        """Occupy the wire for ``seconds``; return no earlier than ``max_lead_s`` before
+        the frame has left it."""
         with self._lock:
             now = self._clock()
-            start = self._free_at if now < self._free_at + self.idle_tolerance_s else now
-            start = max(start, self._free_at)
-            self._free_at = start + seconds
+            self._free_at = max(now, self._free_at) + seconds
             self.busy_s += seconds
-            deadline = self._free_at
-        delay = deadline - self._clock()
+            wake = self._free_at - self.max_lead_s
+        delay = wake - self._clock()
         if delay > 0:
             self._sleep(delay)

@@ -1,0 +1,714 @@
+"""The blocking XCP master the bench uses.
+
+:class:`Master` drives a :class:`~protocol.transport.Transport` with the plans of
+:class:`~protocol.master_core.MasterCore` and applies the standard's timeouts and error
+handling:
+
+* every response is awaited for the timeout of its command (:class:`Timeouts`);
+* after a timeout the master flushes stale packets and sends SYNCH, reading until the
+  slave's ERR_CMD_SYNCH, which delimits everything older; then it repeats the command (at
+  most ``retries`` times) only when the command is idempotent;
+* ERR_CMD_BUSY ("command not executed") is repeated for up to t7 for any command.
+
+Idempotent, hence repeated: CONNECT, GET_STATUS, GET_COMM_MODE_INFO, GET_ID (with its
+uploads), SHORT_UPLOAD, SHORT_DOWNLOAD, GET_CAL_PAGE, SET_CAL_PAGE, COPY_CAL_PAGE, and the
+chunks of UPLOAD, DOWNLOAD and BUILD_CHECKSUM, each of which starts with its own SET_MTA.
+Not repeated: GET_SEED/UNLOCK (a new seed restarts the exchange), the PGM commands
+(PROGRAM_START, PROGRAM_CLEAR, PROGRAM, PROGRAM_RESET: rerun the sequence from
+PROGRAM_START), USER_CMD and DISCONNECT.
+
+Bulk transfers are verified end to end: the master builds CRC-32 (zlib) of what it sent or
+received and compares it with the slave's BUILD_CHECKSUM (XCP_CRC_32); a mismatch repeats a
+RAM transfer once and otherwise raises :class:`~protocol.errors.XcpVerifyError`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from protocol.constants import (
+    PID_ERROR,
+    CalPageMode,
+    ChecksumType,
+    Command,
+    ErrorCode,
+    IdType,
+    Resource,
+    command_name,
+)
+from protocol.errors import (
+    XcpArgumentError,
+    XcpError,
+    XcpPacketError,
+    XcpResponseError,
+    XcpTimeoutError,
+    XcpVerifyError,
+)
+from protocol.master_core import Chunk, MasterCore, Step
+from protocol.packets import (
+    CommModeInfo,
+    ConnectInfo,
+    PgmInfo,
+    SessionState,
+    decode_cal_page,
+    decode_checksum,
+    decode_comm_mode_info,
+    decode_connect,
+    decode_get_id,
+    decode_program_start,
+    decode_seed,
+    decode_status,
+    decode_unlock,
+    encode,
+    encode_program_clear,
+    encode_set_mta,
+    is_async,
+    response_payload,
+)
+from protocol.seed_key import KeyFunction, default_key_function
+from protocol.transport import Transport
+
+__all__ = ["Master", "Timeouts", "Progress"]
+
+log = logging.getLogger(__name__)
+
+#: ``progress(done_bytes, total_bytes)``
+Progress = Callable[[int, int], None]
+
+# Error codes after which repeating an idempotent exchange can succeed: a frame of a block
+# was lost or duplicated (sequence), or arrived truncated (syntax).
+_TRANSIENT = {ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX}
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """The standard's response timeouts, s.
+
+    Parameters
+    ----------
+    t1 : float
+        Standard commands (CONNECT, UPLOAD, DOWNLOAD, SET_MTA, ...), per response packet.
+    t2 : float
+        BUILD_CHECKSUM.
+    t3 : float
+        PROGRAM_START.
+    t4 : float
+        PROGRAM_CLEAR (erasing).
+    t5 : float
+        PROGRAM, PROGRAM_NEXT.
+    t7 : float
+        PROGRAM_RESET, and how long a command answered ERR_CMD_BUSY is repeated.
+    """
+
+    t1: float = 1.0
+    t2: float = 2.0
+    t3: float = 2.0
+    t4: float = 10.0
+    t5: float = 1.0
+    t6: float = 1.0
+    t7: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("t1", "t2", "t3", "t4", "t5", "t6", "t7"):
+            if not getattr(self, name) > 0:
+                raise XcpArgumentError(f"timeout {name} must be positive")
+
+
+class Master:
+    """XCP master over one transport.
+
+    Parameters
+    ----------
+    transport : Transport
+        The master end of a link (:class:`~protocol.can_transport.CanTransport`,
+        :class:`~protocol.sxi.SerialTransport`).
+    memory_map : object, optional
+        Provides ``item(name)`` with ``name, address, dtype, count, unit, minimum, maximum,
+        access, page, description``; needed by :meth:`read` and :meth:`write`.
+    key_function : callable, optional
+        ``(resource, seed) -> key`` (default :data:`protocol.seed_key.default_key_function`).
+    timeouts : Timeouts, optional
+        Response timeouts.
+    retries : int
+        How many times an idempotent exchange is repeated after a timeout (the standard
+        says 2).
+
+    Examples
+    --------
+    >>> with Master(CanTransport(bus), memory_map=board_map) as m:       # doctest: +SKIP
+    ...     m.write("gain", 1.25)
+    ...     capture = m.upload(0x2000_0000, 8192, progress=print)
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        memory_map: Any = None,
+        key_function: KeyFunction | None = None,
+        timeouts: Timeouts | None = None,
+        retries: int = 2,
+    ) -> None:
+        if retries < 0:
+            raise XcpArgumentError(f"retries must be >= 0, got {retries}")
+        self.transport = transport
+        self.memory_map = memory_map
+        self.key_function = key_function or default_key_function
+        self.timeouts = timeouts or Timeouts()
+        self.retries = retries
+        self.core = MasterCore()
+        self.protection = Resource(0)
+        self.checksum_block = 1 << 24
+        self.stats = {"timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0}
+
+    # -- low level -------------------------------------------------------------------------
+    def _send_step(self, step: Step) -> list[bytes]:
+        timeout = getattr(self.timeouts, step.timeout)
+        _, _, min_st = self.core.master_block if self.core.connected else (False, 1, 0)
+        debug = log.isEnabledFor(logging.DEBUG)
+        for index, packet in enumerate(step.packets):
+            if index and min_st:
+                time.sleep(min_st * 1e-4)
+            if debug:
+                log.debug("-> %s %s", command_name(packet[0]), packet.hex(" "))
+            self.transport.send(packet)
+        responses: list[bytes] = []
+        while len(responses) < step.responses:
+            packet = self.transport.receive(timeout)
+            if packet is None:
+                self.stats["timeouts"] += 1
+                raise XcpTimeoutError(
+                    f"no response to {step.command.name} within {step.timeout} = {timeout:g} s"
+                    f" ({len(responses)} of {step.responses} packets)"
+                )
+            if is_async(packet):
+                log.info("slave event/service packet %s", packet.hex(" "))
+                continue
+            if debug:
+                log.debug("<- %s", packet.hex(" "))
+            if packet[0] == PID_ERROR:
+                response_payload(packet, step.command)  # raises XcpResponseError
+            responses.append(packet)
+        return responses
+
+    def _recover(self) -> None:
+        """Flush stale packets and resynchronize with SYNCH (the standard's pre-action)."""
+        self.stats["synch"] += 1
+        dropped = self.transport.flush()
+        for _ in range(2):
+            log.debug("-> SYNCH (recovery, %d stale packets dropped)", dropped)
+            self.transport.send(encode(Command.SYNCH))
+            deadline = time.monotonic() + self.timeouts.t1
+            while (remaining := deadline - time.monotonic()) > 0:
+                packet = self.transport.receive(remaining)
+                if packet is None:
+                    break
+                if packet[:2] == bytes([PID_ERROR, ErrorCode.ERR_CMD_SYNCH]):
+                    return
+                dropped += 1
+        raise XcpTimeoutError("the slave does not answer SYNCH: link lost or slave disconnected")
+
+    def _exchange(
+        self, steps: tuple[Step, ...], idempotent: bool, skip_first: bool = False
+    ) -> list[bytes]:
+        """Run ``steps``; repeat them all after timeouts/transient errors if ``idempotent``.
+
+        ``skip_first`` leaves out the first step on the first attempt only (a SET_MTA to
+        where the MTA already points).
+        """
+        attempt = 0
+        busy_until: float | None = None
+        while True:
+            try:
+                responses: list[bytes] = []
+                for step in steps[1:] if (skip_first and attempt == 0) else steps:
+                    responses = self._send_step(step)
+                return responses
+            except XcpResponseError as exc:
+                if exc.code == ErrorCode.ERR_CMD_BUSY:
+                    now = time.monotonic()
+                    busy_until = busy_until or now + self.timeouts.t7
+                    if now < busy_until:
+                        time.sleep(min(0.01, busy_until - now))
+                        continue
+                    raise
+                if not (idempotent and exc.code in _TRANSIENT and attempt < self.retries):
+                    raise
+                reason: XcpError = exc
+            except (XcpTimeoutError, XcpPacketError) as exc:
+                if not self.core.connected:
+                    if isinstance(exc, XcpTimeoutError) and idempotent and attempt < self.retries:
+                        attempt += 1
+                        self.stats["repeats"] += 1
+                        continue
+                    raise
+                self._recover()
+                if not (idempotent and attempt < self.retries):
+                    raise
+                reason = exc
+            attempt += 1
+            self.stats["repeats"] += 1
+            log.warning("repeating %s after: %s", steps[-1].command.name, reason)
+            if isinstance(reason, XcpResponseError):
+                self._recover()
+
+    def _command(
+        self, packet: bytes, timeout: str = "t1", idempotent: bool = False
+    ) -> bytes:
+        step = Step(Command(packet[0]), (packet,), 1, timeout)
+        return self._exchange((step,), idempotent)[0]
+
+    def _require_connected(self) -> None:
+        if not self.core.connected:
+            raise XcpError("not connected: call connect() first")
+
+    # -- session ---------------------------------------------------------------------------
+    def connect(self, mode: int = 0) -> ConnectInfo:
+        """CONNECT (mode 0 normal, 1 user defined), then GET_COMM_MODE_INFO and GET_STATUS."""
+        self.core.on_disconnect()
+        self.transport.flush()
+        info = decode_connect(self._command(encode(Command.CONNECT, mode), "t1", True))
+        self.core.on_connect(info)
+        if info.optional_info:
+            self.core.comm_mode = decode_comm_mode_info(
+                self._command(encode(Command.GET_COMM_MODE_INFO), idempotent=True)
+            )
+        self.get_status()
+        log.info(
+            "connected: MAX_CTO %d, MAX_DTO %d, resources %s, protected %s, %s endian",
+            info.max_cto,
+            info.max_dto,
+            info.resource,
+            self.protection,
+            info.byte_order,
+        )
+        return info
+
+    def disconnect(self) -> None:
+        """DISCONNECT; a slave that does not answer is taken as already disconnected."""
+        if not self.core.connected:
+            return
+        try:
+            self._command(encode(Command.DISCONNECT))
+        except XcpTimeoutError:
+            log.warning("no answer to DISCONNECT; taking the session as ended")
+        finally:
+            self.core.on_disconnect()
+
+    def __enter__(self) -> Master:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            self.disconnect()
+        except XcpError as error:
+            log.warning("disconnect failed: %s", error)
+
+    # -- properties ------------------------------------------------------------------------
+    @property
+    def connect_info(self) -> ConnectInfo:
+        """The CONNECT response of this session."""
+        self._require_connected()
+        assert self.core.connect_info is not None
+        return self.core.connect_info
+
+    @property
+    def comm_mode_info(self) -> CommModeInfo | None:
+        """The GET_COMM_MODE_INFO response (None if the slave gives none)."""
+        return self.core.comm_mode
+
+    @property
+    def max_cto(self) -> int:
+        """Largest command/response packet, bytes."""
+        return self.connect_info.max_cto
+
+    @property
+    def max_dto(self) -> int:
+        """Largest data transfer packet, bytes."""
+        return self.connect_info.max_dto
+
+    @property
+    def slave_block_mode(self) -> bool:
+        """Whether UPLOAD may return several packets."""
+        return self.connect_info.slave_block_mode
+
+    @property
+    def master_block_mode(self) -> bool:
+        """Whether DOWNLOAD may be continued by DOWNLOAD_NEXT."""
+        self._require_connected()
+        return self.core.master_block[0]
+
+    @property
+    def max_bs(self) -> int:
+        """Largest master block, packets."""
+        self._require_connected()
+        return self.core.master_block[1]
+
+    @property
+    def resources(self) -> Resource:
+        """Resources the slave offers (CAL_PAG, DAQ, STIM, PGM)."""
+        return self.connect_info.resource
+
+    @property
+    def byte_order(self) -> str:
+        """``'little'`` (Intel) or ``'big'`` (Motorola)."""
+        return self.connect_info.byte_order
+
+    @property
+    def address_granularity(self) -> int:
+        """Bytes per address (always 1 here)."""
+        return self.connect_info.address_granularity
+
+    # -- standard commands -----------------------------------------------------------------
+    def get_status(self) -> SessionState:
+        """GET_STATUS; also refreshes :attr:`protection`."""
+        self._require_connected()
+        state = decode_status(self._command(encode(Command.GET_STATUS), idempotent=True))
+        self.protection = state.protection
+        return state
+
+    def synch(self) -> None:
+        """SYNCH: abort whatever the slave is doing and resynchronize."""
+        self._require_connected()
+        self._recover()
+
+    def get_id(self, id_type: int = IdType.ASCII) -> bytes:
+        """GET_ID of ``id_type`` (see :class:`~protocol.constants.IdType`); b"" if none."""
+        self._require_connected()
+        attempt = 0
+        while True:
+            try:
+                info = decode_get_id(self._command(encode(Command.GET_ID, id_type)))
+                if info.in_response or info.length == 0:
+                    return info.data
+                data = bytearray()
+                block = self.core.upload_block_size()
+                while len(data) < info.length:
+                    n = min(block, info.length - len(data))
+                    chunk = Chunk(0, n, (Step(Command.UPLOAD, (encode(Command.UPLOAD, n),),
+                                              -(-n // (self.core.max_cto - 1))),))
+                    data += self.core.upload_data(chunk, self._exchange(chunk.steps, False))
+                return bytes(data)
+            except (XcpTimeoutError, XcpPacketError):
+                if attempt >= self.retries:
+                    raise
+                attempt += 1
+                self.stats["repeats"] += 1
+
+    def user_cmd(self, sub_command: int, payload: bytes = b"") -> bytes:
+        """USER_CMD ``sub_command`` with ``payload``; returns the response after the PID."""
+        self._require_connected()
+        packet = encode(Command.USER_CMD, sub_command, data=payload)
+        return response_payload(self._command(packet), Command.USER_CMD)
+
+    # -- memory ----------------------------------------------------------------------------
+    def _run_chunks(
+        self,
+        chunks: list[Chunk],
+        idempotent: bool,
+        progress: Progress | None,
+        total: int,
+        collect: bool,
+    ) -> bytes:
+        out = bytearray()
+        done = 0
+        mta: int | None = None  # where the slave's MTA points after the previous chunk
+        for chunk in chunks:
+            skip = chunk.steps[0].command == Command.SET_MTA and mta == chunk.address
+            mta = None
+            responses = self._exchange(chunk.steps, idempotent, skip)
+            if chunk.steps[-1].command != Command.SHORT_UPLOAD:
+                mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
+            if collect:
+                out += self.core.upload_data(chunk, responses)
+            done += chunk.length
+            if progress is not None:
+                progress(done, total)
+        return bytes(out)
+
+    def upload(
+        self, address: int, n: int, progress: Progress | None = None, verify: bool = True
+    ) -> bytes:
+        """Read ``n`` bytes from ``address``.
+
+        SHORT_UPLOAD when it fits one packet, else SET_MTA + UPLOAD chunks in slave block
+        mode. With ``verify`` (default) a transfer of more than one packet is checked with
+        BUILD_CHECKSUM and repeated once on a mismatch.
+        """
+        self._require_connected()
+        bulk = n > self.core.max_cto - 1
+        for attempt in range(2):
+            data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n, True)
+            if not (verify and bulk):
+                return data
+            try:
+                self._verify(address, data)
+                return data
+            except XcpVerifyError:
+                if attempt:
+                    raise
+                log.warning("upload 0x%08X+%d failed verification; repeating", address, n)
+        raise AssertionError("unreachable")
+
+    def download(
+        self,
+        address: int,
+        data: bytes,
+        progress: Progress | None = None,
+        verify: bool = True,
+    ) -> None:
+        """Write ``data`` at ``address`` (calibration memory).
+
+        SHORT_DOWNLOAD for one packet, DOWNLOAD + DOWNLOAD_NEXT blocks in master block
+        mode, else DOWNLOAD_MAX packets. With ``verify`` (default) a transfer of more than
+        one packet is checked with BUILD_CHECKSUM and repeated once on a mismatch.
+        """
+        self._require_connected()
+        data = bytes(data)
+        bulk = len(data) > self.core.max_cto - 2
+        for attempt in range(2):
+            chunks = self.core.download_chunks(address, data)
+            self._run_chunks(chunks, True, progress, len(data), False)
+            if not (verify and bulk):
+                return
+            try:
+                self._verify(address, data)
+                return
+            except XcpVerifyError:
+                if attempt:
+                    raise
+                log.warning("download 0x%08X+%d failed verification; repeating", address,
+                            len(data))
+
+    def build_checksum(self, address: int, n: int) -> tuple[int, int]:
+        """BUILD_CHECKSUM over ``n`` bytes from ``address``: (checksum type, value)."""
+        self._require_connected()
+        (chunk,) = self.core.checksum_chunks(address, n, max(n, 1))
+        return decode_checksum(self._exchange(chunk.steps, True)[0])
+
+    def _verify(self, address: int, data: bytes) -> None:
+        start = 0
+        while start < len(data):
+            length = min(self.checksum_block, len(data) - start)
+            (chunk,) = self.core.checksum_chunks(address + start, length, length)
+            try:
+                kind, value = decode_checksum(self._exchange(chunk.steps, True)[0])
+            except XcpResponseError as exc:
+                if exc.code == ErrorCode.ERR_OUT_OF_RANGE and len(exc.payload) >= 6:
+                    limit = int.from_bytes(exc.payload[2:6], "little")
+                    if 0 < limit < length:
+                        self.checksum_block = limit
+                        continue
+                raise
+            if kind != ChecksumType.XCP_CRC_32:
+                raise XcpVerifyError(
+                    f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"
+                )
+            expected = zlib.crc32(data[start : start + length])
+            if value != expected:
+                self.stats["verify_failures"] += 1
+                raise XcpVerifyError(
+                    f"CRC-32 of 0x{address + start:08X}+{length}: slave 0x{value:08X}, "
+                    f"host 0x{expected:08X}"
+                )
+            start += length
+
+    def verified_upload(
+        self, address: int, n: int, progress: Progress | None = None
+    ) -> bytes:
+        """:meth:`upload` checked with BUILD_CHECKSUM whatever its size."""
+        data = self.upload(address, n, progress, verify=False)
+        self._verify(address, data)
+        return data
+
+    def verified_download(
+        self, address: int, data: bytes, progress: Progress | None = None
+    ) -> None:
+        """:meth:`download` checked with BUILD_CHECKSUM whatever its size."""
+        self.download(address, data, progress, verify=False)
+        self._verify(address, bytes(data))
+
+    # -- seed and key ----------------------------------------------------------------------
+    def unlock(self, resource: Resource) -> Resource:
+        """Unlock ``resource`` (CAL_PAG or PGM) by seed and key; return what stays protected.
+
+        Raises
+        ------
+        XcpResponseError
+            ERR_ACCESS_LOCKED when the key is wrong (the slave then disconnects).
+        """
+        self._require_connected()
+        resource = Resource(resource)
+        remaining, seed = decode_seed(
+            self._command(encode(Command.GET_SEED, 0, int(resource)))
+        )
+        if remaining == 0:
+            log.info("%s is not protected", resource.name)
+            return self.protection
+        seed_bytes = bytearray(seed[:remaining])
+        while len(seed_bytes) < remaining:
+            left, part = decode_seed(self._command(encode(Command.GET_SEED, 1, int(resource))))
+            if left != remaining - len(seed_bytes) or not part:
+                raise XcpPacketError("GET_SEED continuation out of sequence")
+            seed_bytes += part[:left]
+        key = bytes(self.key_function(resource, bytes(seed_bytes)))
+        response = b""
+        try:
+            for packet in self.core.unlock_packets(key):
+                response = self._command(packet)
+        except XcpResponseError as exc:
+            if exc.code == ErrorCode.ERR_ACCESS_LOCKED:
+                self.core.on_disconnect()
+                raise XcpResponseError(
+                    f"the slave rejected the key for {resource.name} and disconnected",
+                    exc.code,
+                    Command.UNLOCK,
+                ) from exc
+            raise
+        self.protection = decode_unlock(response)
+        if self.protection & resource:
+            raise XcpResponseError(
+                f"UNLOCK accepted but {resource.name} still protected",
+                ErrorCode.ERR_ACCESS_LOCKED,
+                Command.UNLOCK,
+            )
+        log.info("%s unlocked", resource.name)
+        return self.protection
+
+    # -- calibration pages -----------------------------------------------------------------
+    def set_cal_page(self, mode: int, segment: int, page: int) -> None:
+        """SET_CAL_PAGE: select ``page`` of ``segment`` for ``mode`` (CalPageMode bits)."""
+        self._require_connected()
+        self._command(encode(Command.SET_CAL_PAGE, int(mode), segment, page), idempotent=True)
+
+    def get_cal_page(self, mode: int, segment: int) -> int:
+        """GET_CAL_PAGE: the page of ``segment`` active for ``mode`` (ECU or XCP)."""
+        self._require_connected()
+        if CalPageMode(mode) not in (CalPageMode.ECU, CalPageMode.XCP):
+            raise XcpArgumentError("GET_CAL_PAGE mode must be ECU or XCP access")
+        packet = encode(Command.GET_CAL_PAGE, int(mode), segment)
+        return decode_cal_page(self._command(packet, idempotent=True))
+
+    def copy_cal_page(
+        self, source_segment: int, source_page: int, dest_segment: int, dest_page: int
+    ) -> None:
+        """COPY_CAL_PAGE from (segment, page) to (segment, page)."""
+        self._require_connected()
+        packet = encode(
+            Command.COPY_CAL_PAGE, source_segment, source_page, dest_segment, dest_page
+        )
+        self._command(packet, idempotent=True)
+
+    # -- programming -----------------------------------------------------------------------
+    def program_start(self) -> PgmInfo:
+        """PROGRAM_START (t3); needs PGM unlocked."""
+        self._require_connected()
+        info = decode_program_start(self._command(encode(Command.PROGRAM_START), "t3"))
+        self.core.pgm = info
+        return info
+
+    def program_clear(self, address: int, length: int) -> None:
+        """Erase ``length`` bytes from ``address`` (SET_MTA + PROGRAM_CLEAR, t4)."""
+        self._require_connected()
+        if self.core.pgm is None:
+            raise XcpError("programming not started: call program_start() first")
+        steps = (
+            Step(Command.SET_MTA, (encode_set_mta(address),), 1),
+            Step(Command.PROGRAM_CLEAR, (encode_program_clear(length),), 1, "t4"),
+        )
+        self._exchange(steps, idempotent=False)
+
+    def program(
+        self,
+        address: int,
+        data: bytes,
+        progress: Progress | None = None,
+        verify: bool = True,
+    ) -> None:
+        """Program ``data`` at ``address`` (PROGRAM blocks, t5), end the segment, verify."""
+        self._require_connected()
+        data = bytes(data)
+        chunks = self.core.program_chunks(address, data)
+        self._run_chunks(chunks, False, progress, len(data), False)
+        self._command(encode(Command.PROGRAM, 0), "t5")
+        if verify:
+            self._verify(address, data)
+
+    def program_reset(self) -> None:
+        """PROGRAM_RESET (t7): the slave reboots and the session ends (answer optional)."""
+        self._require_connected()
+        try:
+            self._send_step(Step(Command.PROGRAM_RESET, (encode(Command.PROGRAM_RESET),), 1,
+                                 "t7"))
+        except XcpTimeoutError:
+            log.info("no answer to PROGRAM_RESET (optional in the standard)")
+        finally:
+            self.core.on_disconnect()
+
+    # -- by name ---------------------------------------------------------------------------
+    def item(self, name: str) -> Any:
+        """The memory-map item called ``name``."""
+        if self.memory_map is None:
+            raise XcpArgumentError("no memory map given to this Master: cannot address by name")
+        try:
+            return self.memory_map.item(name)
+        except KeyError:
+            raise XcpArgumentError(f"no item {name!r} in the memory map") from None
+
+    def read(self, name: str) -> Any:
+        """Read item ``name``: a Python scalar (count 1), a numpy array, or a str."""
+        item = self.item(name)
+        dtype = np.dtype(item.dtype)
+        raw = self.upload(item.address, dtype.itemsize * item.count)
+        values = np.frombuffer(raw, dtype=dtype)
+        if dtype.kind == "S":
+            return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
+        return values[0].item() if item.count == 1 else values.copy()
+
+    def write(self, name: str, value: Any) -> None:
+        """Write ``value`` (in the item's unit) to item ``name`` after checking access,
+        shape, type and limits here, before anything goes on the wire."""
+        item = self.item(name)
+        if item.access != "RW":
+            raise XcpArgumentError(f"{name} is read-only (access {item.access!r})")
+        self.download(item.address, encode_item_value(item, value))
+
+
+def encode_item_value(item: Any, value: Any) -> bytes:
+    """Bytes of ``value`` for a memory-map ``item``; :class:`XcpArgumentError` if it does
+    not fit (shape, integer type, finiteness, item limits)."""
+    dtype = np.dtype(item.dtype)
+    if dtype.kind == "S":
+        raw = value.encode("ascii") if isinstance(value, str) else bytes(value)
+        size = dtype.itemsize * item.count
+        if len(raw) > size:
+            raise XcpArgumentError(f"{item.name}: {len(raw)} bytes do not fit {size}")
+        return raw.ljust(size, b"\x00")
+    try:
+        values = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise XcpArgumentError(f"{item.name}: {value!r} is not a number") from None
+    if values.size != item.count:
+        raise XcpArgumentError(f"{item.name}: expected {item.count} value(s), got {values.size}")
+    if not np.all(np.isfinite(values)):
+        raise XcpArgumentError(f"{item.name}: values must be finite")
+    unit = f" {item.unit}" if item.unit else ""
+    low, high = item.minimum, item.maximum
+    if low is not None and high is not None and (np.any(values < low) or np.any(values > high)):
+        bad = values[(values < low) | (values > high)][0]
+        raise XcpArgumentError(f"{item.name}: {bad:g}{unit} outside [{low:g}, {high:g}]{unit}")
+    if dtype.kind in "iu":
+        if np.any(values != np.round(values)):
+            raise XcpArgumentError(f"{item.name}: {item.dtype} holds integers only")
+        info = np.iinfo(dtype)
+        if np.any(values < info.min) or np.any(values > info.max):
+            raise XcpArgumentError(f"{item.name}: value outside the range of {item.dtype}")
+        return np.asarray(np.round(values), dtype=np.int64).astype(dtype).tobytes()
+    return values.astype(dtype).tobytes()
