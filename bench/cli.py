@@ -14,7 +14,7 @@ import sys
 from bench.errors import EXIT_USAGE, BenchError
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
-COMMANDS = ["simulate"]
+COMMANDS = ["simulate", "emulate", "a2l", "design", "report"]
 
 log = logging.getLogger("fineseek")
 

@@ -227,7 +227,7 @@ class Firmware(SlaveBackend):
                 self._worker.join()
             self._abort.clear()
             self.boot_count += 1
-            preferred = self.selected_bank() or ControllerSource.BANK_A
+            preferred = ControllerSource(self.selected_bank() or ControllerSource.BANK_A)
             other = (ControllerSource.BANK_B if preferred == ControllerSource.BANK_A
                      else ControllerSource.BANK_A)
             source, ref = ControllerSource.FACTORY, self._factory_image
@@ -248,7 +248,7 @@ class Firmware(SlaveBackend):
             self._reset_parameters()
             loaded = self._valid(ref)
             assert loaded is not None  # the factory image is valid by construction
-            self._load(loaded, source, ref)
+            self._load(loaded, ControllerSource.RAM, ref)  # the loop runs page 0, a copy
             self._set("boot_source", source)
             self._set("boot_count", self.boot_count)
             log.info("boot #%d from %s (image CRC 0x%08X)", self.boot_count, source.name,
