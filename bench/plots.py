@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import BenchError
+from bench.report import STANDARD_FIGURES
 
 __all__ = [
     "FIGURES",
@@ -38,30 +39,7 @@ __all__ = [
     "plot_seek_comparison",
 ]
 
-FIGURES: dict[str, str] = {
-    "disturbance_spectra": (
-        "Amplitude spectrum of the estimated velocity disturbance at each disk speed, averaged "
-        "over the disks, with the rotation harmonics picked for the design (paper Figs. 7, 8)."
-    ),
-    "reference_profile": "Reference velocity of the fine seek (paper Fig. 9).",
-    "lmin_weight": (
-        "Minimum open-loop gain L_min from the estimated disturbance and the reference, and the "
-        "fitted weight |W| that the design must exceed (paper Fig. 10)."
-    ),
-    "loop_bode": (
-        "Open loop L, sensitivity S and complementary sensitivity T of the nominal plant, with "
-        "the band (min to max) over the vertices and samples of the uncertainty set."
-    ),
-    "gain_adjustment": (
-        "Loop gain adjustment (paper eq. 5): phase error against the nominal loop and the "
-        "controller gain at each iteration."
-    ),
-    "seek": (
-        "Seek test: measured velocity against the reference, and the velocity error against "
-        "the tolerance and the design limit (paper Fig. 11)."
-    ),
-    "seek_comparison": "Velocity error of two controllers during the same seek on the same disk.",
-}
+FIGURES: dict[str, str] = STANDARD_FIGURES
 """Standard figure file stems (``figures/<stem>.png``) and their captions, in report order."""
 
 MM_PER_M = 1e3
