@@ -1,0 +1,107 @@
+"""Link benchmark: XCP upload/download throughput against what the wire could carry.
+
+Run:  /tmp/venv/bin/python -m tests.benchmarks.link [--kib N] [--repeat R]
+
+With wire time on (the transports spend the modelled time of every frame), it prints for
+classic CAN at 1 Mbit/s, CAN FD at 1/5 Mbit/s (BRS) and SxI at 921600 baud the throughput of
+UPLOAD (slave block mode) and DOWNLOAD (master block mode) as a fraction of the wire's
+capacity for data: 7 data bytes per 8-byte classic frame at the bus's frame rate, 63 per
+64-byte FD frame, and for SxI the packet bytes after the PID at the baud rate once header and
+checksum are paid (10 bit times per byte). Then the unpaced throughput on python-can's virtual
+bus (no wire time: the host's own speed). The protocol's own ceiling is printed too: a
+DOWNLOAD_NEXT packet carries MAX_CTO - 2 data bytes (6 of 8 on classic CAN).
+
+The board is the in-memory test board of tests/protocol/fake_board.py behind the real slave
+core, so the figures measure the link (codec, transports, pacing), not the firmware.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+from protocol.master import Master
+from protocol.slave_core import SlaveConfig
+from protocol.sxi import SxiFraming
+from protocol.wire_time import WireTimeModel
+from tests.protocol.fake_board import RAM_BASE, RAM_SIZE, FakeBoard
+from tests.protocol.links import can_link, serial_link
+
+
+def can_capacity(model: WireTimeModel, can_id: int, frame_bytes: int) -> float:
+    """Data bytes/s the bus carries in back-to-back frames of ``frame_bytes`` (PID excluded),
+    with the stuffing of random payloads."""
+    times = [model.can_frame_time(can_id, os.urandom(frame_bytes)) for _ in range(2000)]
+    return (frame_bytes - 1) / statistics.fmean(times)
+
+
+def sxi_capacity(model: WireTimeModel, framing: SxiFraming, max_cto: int) -> float:
+    """Data bytes/s of back-to-back MAX_CTO packets (PID excluded) after header/checksum."""
+    frame = max_cto + framing.overhead(max_cto)
+    return (max_cto - 1) / model.serial_time(frame)
+
+
+def measure(link, n_bytes: int, repeat: int) -> tuple[float, float]:
+    """Best-of-``repeat`` (upload, download) throughput, bytes/s, of ``n_bytes``."""
+    board = FakeBoard()
+    with link(board) as (transport, _slave):
+        master = Master(transport)
+        master.connect()
+        data = os.urandom(n_bytes)
+        up, down = [], []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            master.download(RAM_BASE, data, verify=False)
+            t1 = time.perf_counter()
+            got = master.upload(RAM_BASE, n_bytes, verify=False)
+            t2 = time.perf_counter()
+            if got != data:
+                raise SystemExit("benchmark transfer was not bit-exact")
+            down.append(n_bytes / (t1 - t0))
+            up.append(n_bytes / (t2 - t1))
+        master.disconnect()
+    return max(up), max(down)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--kib", type=int, default=4, help="transfer size, KiB (<= 4)")
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions (best is kept)")
+    args = parser.parse_args()
+    n = min(args.kib * 1024, RAM_SIZE)
+
+    classic = WireTimeModel("can", 1_000_000)
+    fd = WireTimeModel("canfd", 1_000_000, 5_000_000)
+    sxi = WireTimeModel("sxi", 921_600)
+    framing = SxiFraming()
+    cases = [
+        ("classic CAN 1 Mbit/s", lambda b: can_link(b, wire=classic),
+         can_capacity(classic, 0x7F1, 8), 6 / 7),
+        ("CAN FD 1/5 Mbit/s", lambda b: can_link(b, fd=True, wire=fd),
+         can_capacity(fd, 0x7F1, 64), 62 / 63),
+        ("SxI 921600 baud", lambda b: serial_link(b, wire=sxi, baudrate=921_600),
+         sxi_capacity(sxi, framing, 255), 253 / 254),
+    ]
+    print(f"transfer {n} bytes, best of {args.repeat}; wire time on")
+    header = f"{'link':24s} {'capacity':>10s} {'upload':>18s} {'download':>18s} {'dl ceiling':>10s}"
+    print(header)
+    for name, link, capacity, ceiling in cases:
+        up, down = measure(link, n, args.repeat)
+        print(
+            f"{name:24s} {capacity / 1e3:7.1f} kB/s {up / 1e3:7.1f} kB/s {up / capacity:6.1%}"
+            f" {down / 1e3:7.1f} kB/s {down / capacity:6.1%} {ceiling:9.1%}"
+        )
+    print("unpaced (no wire time), python-can virtual bus / in-memory serial line:")
+    for name, link in [
+        ("virtual classic CAN", lambda b: can_link(b)),
+        ("virtual CAN FD", lambda b: can_link(b, fd=True)),
+        ("in-memory SxI", lambda b: serial_link(b, config=SlaveConfig(max_cto=255))),
+    ]:
+        up, down = measure(link, n, args.repeat)
+        print(f"{name:24s} {'':>10s} {up / 1e3:7.1f} kB/s {'':6s} {down / 1e3:7.1f} kB/s")
+
+
+if __name__ == "__main__":
+    main()
