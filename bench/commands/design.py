@@ -1,0 +1,76 @@
+"""`fineseek design`: the robust controller from a design configuration (and optionally a
+disturbance estimate), discretized, realized in the board's format and checked; writes
+design.json (docs/design_steps.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+from bench.errors import CheckFailed, UsageError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("design", help="design the robust fine seek controller (design.json)")
+    p.add_argument("--config", required=True, type=Path, help="design configuration (TOML)")
+    p.add_argument("--disturbance", type=Path,
+                   help="disturbance estimate JSON: {'frequency_hz': [...], "
+                        "'amplitude_m_s': [...], 'k_c': float}; fits W instead of [weight]")
+    p.add_argument("--out", type=Path, default=Path("design.json"), help="output JSON")
+    p.set_defaults(func=run)
+
+
+def _load_disturbance(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise UsageError(f"cannot read disturbance file {path}: {exc}") from exc
+    for key in ("frequency_hz", "amplitude_m_s"):
+        if key not in data:
+            raise UsageError(f"disturbance file {path} lacks '{key}'")
+    return data
+
+
+def run(args: argparse.Namespace) -> int:
+    from design.config import DesignConfig
+    from design.errors import ConfigError, DesignError
+    from design.pipeline import run_design, weight_from_disturbance
+
+    try:
+        cfg = DesignConfig.load(args.config)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from exc
+    weight, k_c = None, 1.0
+    if args.disturbance is not None:
+        dist = _load_disturbance(args.disturbance)
+        k_c = float(dist.get("k_c", 1.0))
+        try:
+            weight = weight_from_disturbance(cfg, dist["frequency_hz"], dist["amplitude_m_s"],
+                                             dist.get("reference_m_s"))
+        except DesignError as exc:
+            raise CheckFailed(f"weight fit: {exc}") from exc
+    try:
+        result = run_design(cfg, weight=weight, k_c=k_c)
+    except DesignError as exc:
+        raise CheckFailed(f"design: {exc}") from exc
+    data = result.to_dict()
+    out = args.out
+    fd, tmp = tempfile.mkstemp(dir=out.parent if str(out.parent) else ".", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=2)
+    os.replace(tmp, out)
+    c = data["controller"]
+    print(f"controller order {c['order']}, gamma {c['gamma']:.4f}, lambda {c['lambda']:.4g}, "
+          f"worst ||WS|| on the box {c['robust_gamma_worst']:.4f}")
+    print("crossover " + ", ".join(f"{f:.1f}" for f in c["crossover_hz"]) + " Hz, "
+          f"phase margin {c['phase_margin_deg']:.1f} deg")
+    qc = data["quantized_check"]
+    print(f"quantized: ||WS|| {qc['ws_quantized']:.4f} (float {qc['ws_float']:.4f}), "
+          f"{qc['margin_bits']:.1f} bits of margin -> {out}")
+    return 0
