@@ -17,9 +17,12 @@ the phase margin stays above 70 deg, the gain margin above 20 dB (tests/emulator
 with python-control on the true discrete loop: ZOH, driver pole, computation delay).
 
 It is discretized with the bilinear (Tustin) map at the loop rate and realized as one
-direct-form-I section in the board's format: the section carries the shape with unity DC gain
-(its numerator shift keeps the small numerator coefficients at full resolution) and the gain
-register carries ``kp * wz / wp`` converted to DAC LSB per v_m-ADC LSB.
+direct-form-I section in the board's format: the section carries the shape with a DC gain of
+``SECTION_DC_GAIN`` = 4 (its numerator shift keeps the small numerator coefficients at full
+resolution) and the gain register the rest of ``kp * wz / wp``, converted to DAC LSB per
+v_m-ADC LSB. The section's gain is largest at DC, so 4 leaves a factor 2 of int32 headroom
+for a full-scale error (4096 LSB << 16 = 2^28) while cutting the section's output rounding
+noise, which the gain register amplifies, by the same factor 4 (to 0.1 DAC LSB rms).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ KP_V_PER_M_S = 3.5
 LAG_ZERO_HZ = 100.0
 LAG_POLE_HZ = 20.0
 ROLLOFF_HZ = 10000.0
+SECTION_DC_GAIN = 4.0
 
 
 def factory_controller_continuous() -> tuple[np.ndarray, np.ndarray]:
@@ -79,8 +83,8 @@ def factory_controller(fmt: DspFormat = DEFAULT_FORMAT,
     bz = np.concatenate([bz, np.zeros(3 - bz.size)])
     dc_gain = bz.sum() / az.sum()
     code_per_phys = sc.vm_lsb_m_s / sc.dac_lsb_v
-    coefs, shift = quantize_section(bz / dc_gain, az, fmt)
-    gain = round(dc_gain * code_per_phys * fmt.gain_one)
+    coefs, shift = quantize_section(bz / dc_gain * SECTION_DC_GAIN, az, fmt)
+    gain = round(dc_gain / SECTION_DC_GAIN * code_per_phys * fmt.gain_one)
     return FixedPointController(coefs[None, :], np.array([shift]), gain, fmt)
 
 

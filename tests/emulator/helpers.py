@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import control
 import numpy as np
 
 
 def phasor(x: np.ndarray, freq_hz: float, rate_hz: float) -> complex:
     """Complex amplitude ``A e^{j phi}`` of ``A cos(2 pi f t + phi)`` in ``x`` (t = n / rate),
-    by a single-bin DFT after removing a linear trend; exact for whole periods."""
+    by a single-bin DFT of the mean-free signal; exact for whole periods."""
     n = np.arange(x.size)
     x = np.asarray(x, dtype=float)
-    x = x - np.polyval(np.polyfit(n, x, 1), n)
+    x = x - x.mean()
     return complex(2.0 * np.mean(x * np.exp(-2j * np.pi * freq_hz * n / rate_hz)))
 
 
@@ -21,3 +22,14 @@ def db(x: complex | np.ndarray) -> float | np.ndarray:
 def phase_deg_diff(a: complex, b: complex) -> float:
     """Signed phase difference angle(a / b) in degrees, wrapped to (-180, 180]."""
     return float(np.degrees(np.angle(a / b)))
+
+
+def true_loop(sc, controller_tf):
+    """L(z) = C(z) z^-d G(z): G the ZOH discretization (python-control) of K_v V_f P_f with
+    the scenario's TRUE actuator, z^-d the computation delay."""
+    a = sc.actuator
+    wc = 2 * np.pi * sc.driver.cutoff_hz
+    plant = control.tf([a.k, 0], [1, a.alpha, a.beta]) * control.tf([sc.driver.kv * wc], [1, wc])
+    g = control.c2d(plant, sc.tick_s, "zoh")
+    delay = control.tf([1], [1] + [0] * sc.dsp.delay_ticks, sc.tick_s)
+    return controller_tf * g * delay
