@@ -311,7 +311,9 @@ def _section_controller(c: Mapping[str, Any]) -> str:
         ("γ (||W S||∞, nominal)", _e(_num(c["gamma"]))),
         ("λ", _e(_num(c["lambda"]))),
         ("worst γ over the uncertainty set", _e(_num(c["robust_gamma_worst"]))),
-        ("crossover", _e(_num(c["crossover_hz"])) + " Hz"),
+        ("0 dB crossover(s)", _e(", ".join(_num(float(x)) for x in (
+            c["crossover_hz"] if isinstance(c["crossover_hz"], list) else [c["crossover_hz"]]
+        ))) + " Hz"),
     ]
     return _kv(rows + _extras(c, known))
 

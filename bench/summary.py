@@ -35,6 +35,7 @@ __all__ = [
     "SummaryError",
     "atomic_write_text",
     "build_summary",
+    "discrete_section",
     "read_summary",
     "to_jsonable",
     "validate_section",
@@ -130,6 +131,15 @@ def _numbers(n: int) -> Checker:
     return check
 
 
+def _crossovers(v: Any) -> str | None:
+    expected = "a frequency > 0 or an ascending list of them"
+    if _is_number(v):
+        return None if v > 0 else expected
+    if not isinstance(v, list) or not v or not all(_is_number(x) and x > 0 for x in v):
+        return expected
+    return None if all(a < b for a, b in zip(v, v[1:], strict=False)) else expected
+
+
 # A schema is a mapping key -> checker, or key -> nested schema (a dict). Lists of records and
 # maps keyed by free-form strings are handled by the helpers below.
 
@@ -152,7 +162,7 @@ SECTIONS: dict[str, dict[str, Any]] = {
         "gamma": _number(low=0),
         "lambda": _number(low=0),
         "robust_gamma_worst": _number(low=0),
-        "crossover_hz": _number(low=0, strict_low=True),
+        "crossover_hz": _crossovers,
     },
     "discrete": {
         "rate_hz": _number(low=0, strict_low=True),
@@ -456,6 +466,48 @@ def build_summary(
             raise ValueError(f"extra summary key {key!r} collides with the contract")
         data[key] = value
     return to_jsonable(data)
+
+
+def discrete_section(rate_hz: float, format_name: str, sections: Any, shifts: Any,
+                     gain: int | None = None) -> dict[str, Any]:
+    """The ``discrete`` section from an integer realization.
+
+    Parameters
+    ----------
+    rate_hz : float
+        The board's loop rate in Hz.
+    format_name : str
+        The board's fixed-point format identifier (``"FSQ29-DF1"``).
+    sections : array_like, shape (n, 5)
+        Integer coefficients ``b0 b1 b2 a1 a2`` of each second-order section (a0 = 1 implied),
+        as design.json's ``discrete.sections`` holds them.
+    shifts : array_like, shape (n,)
+        Numerator shift of each section.
+    gain : int, optional
+        The gain register.
+
+    Returns
+    -------
+    dict
+        ``{"rate_hz", "format", "sections": [{"b": [..3], "a": [..2], "shift"}], "gain"}``.
+    """
+    rows = to_jsonable(sections)
+    shift_list = to_jsonable(shifts)
+    if not isinstance(rows, list) or not all(isinstance(r, list) and len(r) == 5 for r in rows):
+        raise SummaryError("summary: discrete sections must be rows of 5 coefficients "
+                           "(b0 b1 b2 a1 a2)")
+    if not isinstance(shift_list, list) or len(shift_list) != len(rows):
+        raise SummaryError(f"summary: {len(rows)} discrete sections but "
+                           f"{len(shift_list) if isinstance(shift_list, list) else 'no'} shifts")
+    out: dict[str, Any] = {
+        "rate_hz": to_jsonable(rate_hz), "format": format_name,
+        "sections": [{"b": r[:3], "a": r[3:], "shift": sh} for r, sh in zip(rows, shift_list,
+                                                                           strict=True)],
+    }
+    if gain is not None:
+        out["gain"] = to_jsonable(gain)
+    validate_section("discrete", out)
+    return out
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -32,16 +32,31 @@ def box_plants():
 
 
 def assert_png_with_content(path, min_width=600):
-    from matplotlib.image import imread
+    import struct
+    import zlib
 
-    assert path.read_bytes()[:8] == PNG_MAGIC
-    img = imread(path)
-    assert img.shape[1] >= min_width and img.shape[0] >= 300
-    # not blank: a drawn figure has many distinct colours (lines, text, grid, fills)
-    rgb = (img[..., :3] * 255).astype(np.uint32)
-    colours = np.unique((rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2])
-    assert colours.size > 50
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    width, height = struct.unpack(">II", data[16:24])  # the IHDR chunk comes first
+    assert width >= min_width and height >= 300
+    # not blank: a drawn figure (lines, text, grid, fills) does not compress to almost nothing
+    idat = b"".join(data[i + 8:i + 8 + struct.unpack(">I", data[i:i + 4])[0]]
+                    for i in _chunks(data, b"IDAT"))
+    raw = zlib.decompress(idat)
+    assert len(idat) > 0.01 * len(raw)
     assert not list(path.parent.glob(".*.png"))  # no temporary left behind
+
+
+def _chunks(data: bytes, kind: bytes):
+    """Offsets of the PNG chunks of type ``kind``."""
+    import struct
+
+    i = 8
+    while i < len(data):
+        length = struct.unpack(">I", data[i:i + 4])[0]
+        if data[i + 4:i + 8] == kind:
+            yield i
+        i += 12 + length
 
 
 def figure_calls(tmp_path):
