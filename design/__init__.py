@@ -7,6 +7,8 @@ configuration.
 from design.config import DesignConfig, Implementation, SynthesisOptions
 from design.errors import ConfigError, DesignError, InfeasibleError, VerificationError
 from design.plant import Actuator, Bounds, NormBounded, Plant
+from design.synthesis import SynthesisResult, riccati_cross_check, synthesize
+from design.verify import LoopCheck, Verification, verify
 
 __all__ = [
     "Actuator",
@@ -16,8 +18,14 @@ __all__ = [
     "DesignError",
     "Implementation",
     "InfeasibleError",
+    "LoopCheck",
     "NormBounded",
     "Plant",
     "SynthesisOptions",
+    "SynthesisResult",
+    "Verification",
     "VerificationError",
+    "riccati_cross_check",
+    "synthesize",
+    "verify",
 ]

@@ -102,7 +102,7 @@ class SynthesisOptions:
     implementable: bool = True
     lambda_min: float = 1e-4
     lambda_max: float = 1e2
-    lambda_tolerance: float = 0.05
+    lambda_tolerance: float = 0.1
     backoff: float = 0.03
     time_scale_rad_s: float = 1e3
     max_sensitivity: float = 0.0

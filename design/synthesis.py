@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
+import scipy.linalg as sla
 
 from design.config import SynthesisOptions
 from design.errors import DesignError, InfeasibleError, VerificationError
@@ -63,8 +64,8 @@ from design.lmi import (
 from design.plant import Plant
 from design.verify import Verification, verify
 
-__all__ = ["Channels", "SynthesisResult", "synthesize", "channels_for", "generalized_plant",
-           "solve_fixed_lambda"]
+__all__ = ["Channels", "LambdaPoint", "RiccatiCheck", "SynthesisResult", "synthesize",
+           "channels_for", "generalized_plant", "riccati_cross_check", "solve_fixed_lambda"]
 
 log = logging.getLogger(__name__)
 
@@ -254,6 +255,39 @@ def solve_fixed_lambda(plant: Plant, weight: control.TransferFunction, lam: floa
     return sol, gs
 
 
+def condition_controller(controller: control.StateSpace, f_max_hz: float
+                         ) -> control.StateSpace:
+    """Residualize controller modes faster than ``f_max_hz`` and roll off at ``f_max_hz``.
+
+    The strictly proper LMI solution approaches a controller with a direct feedthrough by
+    parking a few poles far above any frequency that matters (here typically 1e7..1e12 Hz);
+    such poles cannot be discretized at the board's loop rate. They are removed by
+    singular-perturbation (their DC contribution becomes a feedthrough, so the response below
+    ``f_max_hz`` is kept), and the feedthrough is rolled off by a first-order low-pass at
+    ``f_max_hz``. The result is verified like any other controller.
+    """
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (controller.A, controller.B,
+                                                         controller.C, controller.D))
+    w_max = 2.0 * math.pi * f_max_hz
+    # diagonal balancing first: the fast poles make A badly scaled
+    Ab, (scale, perm) = sla.matrix_balance(A, permute=False, separate=True)
+    Bb, Cb = B / scale[:, None], C * scale[None, :]
+    T, Z, k = sla.schur(Ab, output="real", sort=lambda re, im: math.hypot(re, im) < w_max)
+    if k == A.shape[0]:
+        return controller
+    Bz, Cz = Z.T @ Bb, Cb @ Z
+    A11, A12, A22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    # decouple: x1 <- x1 + Q x2 with A11 Q - Q A22 = A12
+    Q = sla.solve_sylvester(A11, -A22, A12)
+    B1 = Bz[:k] + Q @ Bz[k:]
+    C1, C2 = Cz[:, :k], Cz[:, k:] - Cz[:, :k] @ Q
+    D2 = D - C2 @ np.linalg.solve(A22, Bz[k:])
+    log.info("controller: %d mode(s) above %.3g Hz residualized, roll-off at %.3g Hz",
+             A.shape[0] - k, f_max_hz, f_max_hz)
+    slow = control.ss(A11, B1, C1, D2)
+    return slow * control.ss([[-w_max]], [[w_max]], [[1.0]], [[0.0]])
+
+
 def _controller_from(gs: GeneralizedPlant, sol: LmiSolution, time_scale: float
                      ) -> control.StateSpace:
     """Recover, map back to seconds, and flip to the board's sign ``u_f = C (v_r - v_m)``."""
@@ -292,6 +326,11 @@ class SynthesisResult:
     @property
     def order(self) -> int:
         return self.controller.nstates
+
+    @property
+    def meets_specification(self) -> bool:
+        """Verified ``||W S||inf < 1`` on every plant checked (the paper's eq. 12 holds)."""
+        return self.verification.all_stable and self.verification.worst_ws < 1.0
 
     @property
     def robust_gamma_worst(self) -> float:
@@ -394,7 +433,7 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
         return g
 
     # coarse log grid to bracket the minimum, then golden section inside the bracket
-    grid = np.logspace(math.log10(options.lambda_min), math.log10(options.lambda_max), 6)
+    grid = np.logspace(math.log10(options.lambda_min), math.log10(options.lambda_max), 5)
     vals = [gamma_of(float(x)) for x in grid]
     if not np.isfinite(vals).any():
         raise InfeasibleError("the robust LMI is infeasible for every lambda in "
@@ -409,7 +448,8 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     gamma_b = gamma_opt * (1.0 + options.backoff)
     sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, gamma_max=gamma_b,
                                  lmi=lmi)
-    controller = _controller_from(gs, sol, options.time_scale_rad_s)
+    controller = condition_controller(_controller_from(gs, sol, options.time_scale_rad_s),
+                                      options.implementation.loop_rate_hz / 10.0)
     ver = verify(controller, plant, weight, k_c=k_c, n_samples=options.samples,
                  seed=options.seed)
     result = SynthesisResult(controller, gamma_b, lam, ver, channels, history)
@@ -442,3 +482,43 @@ def _check_against_lmi(result: SynthesisResult) -> None:
             f"{result.gamma:.5g}: the solver's answer is not to be trusted")
     log.info("synthesis verified: gamma = %.4g, worst ||W S|| = %.4g, order %d",
              result.gamma, v.worst_ws, result.order)
+
+
+@dataclass(frozen=True)
+class RiccatiCheck:
+    """The LMI against slycot's Riccati solution on one regularized problem."""
+
+    lam: float
+    rho: float
+    gamma_lmi: float
+    gamma_riccati: float
+
+    @property
+    def relative_difference(self) -> float:
+        return abs(self.gamma_lmi - self.gamma_riccati) / self.gamma_riccati
+
+
+def riccati_cross_check(plant: Plant, weight: control.TransferFunction, lam: float,
+                        options: SynthesisOptions | None = None, *, rho: float = 1e-2
+                        ) -> RiccatiCheck:
+    """Solve one regularized problem both ways: this LMI and python-control ``hinfsyn``.
+
+    The problem is the robust one at a fixed ``lam`` with the implementable channels of
+    ``options``, plus a control weight ``rho u_f`` (which gives ``D12`` full column rank, as
+    the Riccati formulae need), gamma on every input and a proper controller (``hinfsyn``
+    computes the central, generally proper, controller). ``hinfsyn`` works on the unscaled SI
+    plant, so the LMI's scaling is checked too.
+    """
+    options = options or SynthesisOptions()
+    channels = channels_for(plant, options)
+    sol, _ = solve_fixed_lambda(plant, weight, lam, channels, options, rho=rho,
+                                strictly_proper=False, robust_perf_only=False)
+    gp, _, _ = generalized_plant(plant, weight, lam, channels, rho=rho)
+    nz, nw = gp.D11.shape
+    P = control.ss(gp.A, np.hstack([gp.B1, gp.B2]), np.vstack([gp.C1, gp.C2]),
+                   np.block([[gp.D11, gp.D12], [gp.D21, np.zeros((1, 1))]]))
+    try:
+        _, _, gamma_ric, _ = control.hinfsyn(P, 1, 1)
+    except Exception as exc:  # slycot raises its own error types
+        raise InfeasibleError(f"hinfsyn failed on the regularized problem: {exc}") from exc
+    return RiccatiCheck(lam, rho, sol.gamma, float(gamma_ric))

@@ -63,8 +63,10 @@ class LoopCheck:
         ``||S||inf`` [-].
     crossover_hz : list of float
         Frequencies where ``|L| = 1`` [Hz], ascending.
+    phase_margins_deg : list of float
+        Phase margin at each crossover [deg] (distance of ``arg L`` from -180 deg).
     phase_margin_deg : float
-        Smallest phase margin over the crossovers [deg] (distance of ``arg L`` from -180).
+        The smallest of them [deg].
     gain_margin_db : float
         Smallest gain margin over the phase crossovers [dB] (``inf`` if none).
     """
@@ -78,6 +80,7 @@ class LoopCheck:
     ws_norm_linf: float | None
     s_norm: float
     crossover_hz: list[float]
+    phase_margins_deg: list[float]
     phase_margin_deg: float
     gain_margin_db: float
 
@@ -280,7 +283,7 @@ def loop_check(controller: control.StateSpace, plant: Plant, weight: control.Tra
         S_sys = control.ss(Acl, Bs, Cs, [[1.0]])
         linf = float(control.linfnorm(control.ss(weight) * S_sys)[0])
     return LoopCheck(name, actuator, max_re < 0.0, max_re, ws_norm, ws_peak, linf, s_norm, xs,
-                     pm, gm)
+                     pms, pm, gm)
 
 
 def verify(controller: control.StateSpace | control.TransferFunction, plant: Plant,
