@@ -365,8 +365,7 @@ class Firmware(SlaveBackend):
         if "gain" in new:
             self.drive.set_gain(int(new["gain"]))
         start = new.pop("capture_control", None) == Control.START
-        self._memory[seg.name][:] = mem
-        self._set("capture_control", Control.NONE)
+        self._memory[seg.name][:] = mem  # capture_control keeps the last command (read back)
         if start:
             self._start_capture()
 

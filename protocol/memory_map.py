@@ -458,7 +458,8 @@ def _build() -> MemoryMap:
     par.add("capture_delay", "<u4", "", 0, 50_000_000,
             "trigger delay: loop ticks run before the first recorded sample")
     par.add("capture_control", "<u1", "", 0, max(Control),
-            "write START (1) to run a capture; reads 1 while it runs", values=_named(Control))
+            "write START (1) to run a capture (every write of START starts one); reads "
+            "back the last command written", values=_named(Control))
 
     st = _Layout("STATUS", STATUS_BASE, "R")
     st.add("capture_status", "<u1", "", 0, 7, "capture status bits", values=_named(Status),
