@@ -24,6 +24,7 @@ import numpy as np
 
 from bench.errors import BenchError
 from bench.report import STANDARD_FIGURES
+from bench.summary import default_file_mode
 
 __all__ = [
     "FIGURES",
@@ -115,6 +116,7 @@ def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, format="png", dpi=fig.dpi)
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -308,9 +308,9 @@ def _section_controller(c: Mapping[str, Any]) -> str:
     rows = [
         ("C(s) [V per m/s]", _fraction(c["num"], c["den"])),
         ("order", _e(_num(c["order"]))),
-        ("γ (||W S||∞, nominal)", _e(_num(c["gamma"]))),
-        ("λ", _e(_num(c["lambda"]))),
-        ("worst γ over the uncertainty set", _e(_num(c["robust_gamma_worst"]))),
+        ("γ (synthesis bound)", _e(_num(c["gamma"]))),
+        ("λ (S-procedure scaling)", _e(_num(c["lambda"]))),
+        ("worst ‖W S‖∞ over the uncertainty set", _e(_num(c["robust_gamma_worst"]))),
         ("0 dB crossover(s)", _e(", ".join(_num(float(x)) for x in (
             c["crossover_hz"] if isinstance(c["crossover_hz"], list) else [c["crossover_hz"]]
         ))) + " Hz"),

@@ -35,6 +35,7 @@ __all__ = [
     "SummaryError",
     "atomic_write_text",
     "build_summary",
+    "default_file_mode",
     "discrete_section",
     "read_summary",
     "to_jsonable",
@@ -510,6 +511,14 @@ def discrete_section(rate_hz: float, format_name: str, sections: Any, shifts: An
     return out
 
 
+def default_file_mode() -> int:
+    """Permissions of a new file under the current umask (mkstemp's files are 0600, which
+    would hide a run's results from the colleagues it is meant for)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write ``text`` to ``path`` so that readers see the old file or the new one, never half.
 
@@ -528,6 +537,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -213,3 +213,12 @@ def test_build_summary_refuses_unknown_sections():
     with pytest.raises(ValueError, match="unknown summary section"):
         build_summary(outcome="PASS", software_version="0", scenario="x",
                       started_utc="t", sections={"seeek": {}})
+
+
+def test_written_files_are_readable_by_others_under_the_umask(tmp_path):
+    old = os.umask(0o022)
+    try:
+        path = write_summary(tmp_path / "summary.json", full_summary())
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o644
