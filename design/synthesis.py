@@ -31,15 +31,17 @@ the board (:class:`design.config.Implementation`):
   full-block S-procedure the k-uncertainty feeds ``v_e`` directly, so this channel costs far
   more gamma than it buys; the margins are verified and reported instead.
 
-The controller is strictly proper (``Dc = 0``) so it rolls off and can be discretized.
+The LMI controller is strictly proper (``Dc = 0``); the optimum imitates a feedthrough with
+poles far above any frequency of interest, which :func:`condition_controller` residualizes and
+rolls off at ``loop_rate / 10`` so the controller can be discretized at the board's rate.
 
 Numerics
 --------
 Time is rescaled to ``options.time_scale_rad_s`` and the plant states are balanced before the
 LMI is built; the controller is recovered from a second solve backed off from the optimum
-(well-conditioned ``X``, ``Y``), mapped back to seconds and **verified on the unscaled plant**
-by :func:`design.verify.verify`; a controller whose verified norms contradict the LMI's gamma
-raises :class:`~design.errors.VerificationError`.
+(well-conditioned ``X``, ``Y``), mapped back to seconds, conditioned, and **verified on the
+unscaled plant** by :func:`design.verify.verify`; a controller whose verified norms
+contradict the LMI's gamma raises :class:`~design.errors.VerificationError`.
 """
 
 from __future__ import annotations
