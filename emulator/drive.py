@@ -66,7 +66,7 @@ class Drive:
     """
 
     def __init__(self, scenario: Scenario, disk: int = 0, fmt: DspFormat | None = None) -> None:
-        self.scenario = scenario
+        self._scenario = scenario
         self.fmt = fmt or dataclasses.replace(DEFAULT_FORMAT, dac_bits=scenario.dsp.dac_bits)
         if self.fmt.dac_bits != scenario.dsp.dac_bits:
             raise EmulatorError(
@@ -91,6 +91,26 @@ class Drive:
         self._hist = np.zeros((self._controller.n_sections, 4), dtype=np.int64)
 
     # -- configuration --------------------------------------------------------------------
+    @property
+    def scenario(self) -> Scenario:
+        """The scenario the drive runs."""
+        return self._scenario
+
+    @scenario.setter
+    def scenario(self, scenario: Scenario) -> None:
+        """Swap the scenario while running (e.g. another seek peak velocity or actuator):
+        the physical and DSP state, the disk in the tray and its speed are kept; a new
+        ``delay_ticks`` restarts the DAC delay line from zero."""
+        if scenario.dsp.dac_bits != self.fmt.dac_bits:
+            raise EmulatorError("a running drive cannot change [dsp] dac_bits")
+        self._scenario = scenario
+        self._plant = zoh_matrices(scenario)
+        if self._pipe.size != scenario.dsp.delay_ticks + 1:
+            self._pipe = np.zeros(scenario.dsp.delay_ticks + 1, dtype=np.int64)
+            self._pipe_pos[:] = 0
+        self._harmonics = disk_harmonics(scenario, self._disk, self._rpm)
+        self._table = revolution_table(self._harmonics)
+
     @property
     def controller(self) -> FixedPointController:
         """The controller the DSP runs (including the current gain register)."""

@@ -83,3 +83,15 @@ def test_simulate_returns_si_views_and_scaling(scenario):
     custom = dataclasses.replace(fc, gain=fc.gain // 2)
     half = simulate(scenario, 0.01, mode="regulate", controller=custom)
     assert half.meta["gain"] == fc.gain // 2
+
+
+def test_swapping_the_scenario_keeps_the_drive_running(scenario):
+    """The firmware changes e.g. the seek peak on a running drive; state and disk stay."""
+    drive = Drive(scenario)
+    drive.set_rpm(3600)
+    drive.run(1000, "regulate", record=False)
+    drive.scenario = scenario.replace(seek={"peak_velocity_mm_s": 30.0})
+    assert drive.rpm == 3600 and drive.ticks == 1000
+    cap = drive.run(12000, "seek", tracks=200)
+    peak = np.abs(cap.codes["vr"]).max() * cap.lsb["vr"]
+    assert peak == pytest.approx(30e-3, rel=1e-3)

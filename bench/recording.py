@@ -1,0 +1,427 @@
+"""MCAP recordings of captures: raw converter codes losslessly, their scaling, the run's
+metadata, a log channel, attachments, and decimated channels a viewer can plot.
+
+Layout of a file written by :class:`Recording` (docs/emulator.md has the full table):
+
+``/<capture>/raw/<channel>``
+    One topic per code channel (``vm``, ``uf``, ``vr``, ``inj``, ``dac``). Each message is
+    one batch of about 1 ms of consecutive samples as little-endian integers of the channel's
+    ``dtype`` (schema ``fineseek.RawCodes``, message encoding ``fineseek.raw``); the message
+    ``log_time`` is the time of the batch's first sample and ``sequence`` its first sample
+    index. The channel metadata carries ``dtype``, ``lsb``, ``unit``, ``rate_hz``,
+    ``n_samples`` and ``start_s``.
+``/<capture>/plot``
+    JSON messages (schema ``fineseek.CapturePlot``, jsonschema) of block means at about
+    ``plot_rate_hz``: ``vm_mm_s``, ``uf_mv``, ``vr_mm_s``, ``inj_mm_s``. Lossy; for the eye.
+``/log``
+    JSON messages in Foxglove's ``foxglove.Log`` schema (calibration and flash events).
+Metadata records
+    ``fineseek`` (software version), ``capture/<capture>`` (rate, start, mode, run
+    parameters, truth harmonics as JSON), ``scaling/<capture>`` (LSB and unit per channel),
+    ``scenario`` (the scenario as TOML) and whatever :meth:`Recording.add_metadata` adds.
+Attachments
+    As added (each carries the MCAP CRC-32).
+
+Files are written to a temporary name in the destination folder and renamed into place when
+the recording closes without error, so a crash never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+RAW_SCHEMA = "fineseek.RawCodes"
+RAW_ENCODING = "fineseek.raw"
+RAW_SCHEMA_TEXT = (b"Consecutive samples of one converter channel as little-endian integers of the "
+                   b"channel metadata's numpy dtype; SI value = code * lsb (channel metadata).")
+PLOT_SCHEMA = "fineseek.CapturePlot"
+PLOT_FIELDS = {"vm_mm_s": ("vm", 1e3), "uf_mv": ("uf", 1e3), "vr_mm_s": ("vr", 1e3),
+               "inj_mm_s": ("inj", 1e3)}
+LOG_SCHEMA = "foxglove.Log"
+_LOG_LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4,
+               logging.CRITICAL: 5}
+_UNITS = {"vm": "m/s", "uf": "V", "vr": "m/s", "inj": "m/s", "dac": "V"}
+
+
+class RecordingError(UsageError):
+    """A recording is missing, unreadable, corrupt, or lacks what was asked for."""
+
+
+def software_version() -> str:
+    """The installed fineseek version."""
+    try:
+        return importlib_metadata.version("fineseek")
+    except importlib_metadata.PackageNotFoundError:  # pragma: no cover - source tree only
+        return "unknown"
+
+
+def _ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+class Recording:
+    """Writes one MCAP file; use as a context manager.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination (``.mcap``). Its folder is created if needed.
+    batch_s : float
+        Duration of one raw message (s); about 1 ms keeps framing overhead near 3 %.
+    plot_rate_hz : float
+        Rate of the decimated plot channel (Hz).
+
+    Examples
+    --------
+    >>> with Recording("runs/sim.mcap") as rec:            # doctest: +SKIP
+    ...     rec.add_capture(cap, scenario=sc.to_toml())
+    """
+
+    def __init__(self, path: str | Path, batch_s: float = 1e-3,
+                 plot_rate_hz: float = 5000.0) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.batch_s = float(batch_s)
+        self.plot_rate_hz = float(plot_rate_hz)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part",
+                                       dir=self.path.parent)
+        except OSError as exc:
+            raise RecordingError(f"{self.path}: cannot create: {exc}") from None
+        self._tmp = Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)      # mkstemp creates 0600; a recording is shareable
+        self._stream = os.fdopen(fd, "wb")
+        self._writer = Writer(self._stream, compression=CompressionType.ZSTD,
+                              enable_data_crcs=True)
+        self._writer.start(profile="", library=f"fineseek {software_version()}")
+        self._schemas: dict[str, int] = {}
+        self._log_channel: int | None = None
+        self._captures: set[str] = set()
+        self._closed = False
+        self._writer.add_metadata("fineseek", {"software_version": software_version(),
+                                               "created_unix_s": f"{time.time():.3f}"})
+
+    # -- context manager --------------------------------------------------------------------
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def close(self) -> Path:
+        """Finish the file and move it into place; returns the path."""
+        if self._closed:
+            return self.path
+        self._closed = True
+        try:
+            self._writer.finish()
+            self._stream.flush()
+            os.fsync(self._stream.fileno())
+            self._stream.close()
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self._discard()
+            raise RecordingError(f"{self.path}: cannot write: {exc}") from None
+        log.info("wrote %s", self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the partial file (the destination is left as it was)."""
+        if not self._closed:
+            self._closed = True
+            self._discard()
+
+    def _discard(self) -> None:
+        try:
+            self._stream.close()
+        finally:
+            self._tmp.unlink(missing_ok=True)
+
+    # -- records ----------------------------------------------------------------------------
+    def _schema(self, name: str, encoding: str, data: bytes) -> int:
+        if name not in self._schemas:
+            self._schemas[name] = self._writer.register_schema(name, encoding, data)
+        return self._schemas[name]
+
+    def add_metadata(self, name: str, data: dict[str, Any]) -> None:
+        """A metadata record; values are converted to strings (dicts and lists as JSON)."""
+        self._writer.add_metadata(name, {str(k): v if isinstance(v, str) else json.dumps(v)
+                                         for k, v in data.items()})
+
+    def add_attachment(self, name: str, data: bytes, media_type: str = "application/octet-stream",
+                       time_s: float | None = None) -> None:
+        """Attach a file (e.g. the coefficient image, design results); MCAP adds a CRC-32."""
+        t = _ns(time.time() if time_s is None else time_s)
+        self._writer.add_attachment(create_time=t, log_time=t, name=name,
+                                    media_type=media_type, data=bytes(data))
+
+    def add_log(self, message: str, level: int = logging.INFO, time_s: float = 0.0,
+                name: str = "fineseek") -> None:
+        """An event on the ``/log`` channel (Foxglove's Log schema); ``time_s`` is the
+        board's virtual or wall time of the event (s)."""
+        if self._log_channel is None:
+            schema = self._schema(LOG_SCHEMA, "jsonschema", json.dumps(_LOG_JSON_SCHEMA).encode())
+            self._log_channel = self._writer.register_channel("/log", "json", schema)
+        t = _ns(time_s)
+        body = {"timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
+                "level": _LOG_LEVELS.get(level, 2), "message": str(message), "name": name,
+                "file": "", "line": 0}
+        self._writer.add_message(self._log_channel, log_time=t, publish_time=t,
+                                 data=json.dumps(body).encode())
+
+    def add_capture(self, capture: Any, name: str = "capture",
+                    scenario: str | None = None) -> None:
+        """Write one :class:`emulator.Capture` (or any object with ``codes``, ``lsb``,
+        ``rate_hz``, ``start_s``, ``mode``, ``meta``): raw codes, scaling, plot channel.
+
+        Parameters
+        ----------
+        capture : Capture
+            The capture.
+        name : str
+            Topic prefix, unique within the file.
+        scenario : str, optional
+            The scenario as TOML text, stored as the ``scenario`` metadata record.
+        """
+        if not name or "/" in name:
+            raise RecordingError(f"capture name {name!r} must be non-empty without '/'")
+        if name in self._captures:
+            raise RecordingError(f"capture {name!r} is already in {self.path}")
+        self._captures.add(name)
+        rate = float(capture.rate_hz)
+        start_s = float(capture.start_s)
+        n = len(capture.codes["vm"])
+        batch = max(1, round(self.batch_s * rate))
+        raw_schema = self._schema(RAW_SCHEMA, "", RAW_SCHEMA_TEXT)
+        for channel, codes in capture.codes.items():
+            codes = np.asarray(codes)
+            dtype = codes.dtype.newbyteorder("<")
+            meta = {"dtype": dtype.str, "lsb": repr(float(capture.lsb[channel])),
+                    "unit": _UNITS.get(channel, ""), "rate_hz": repr(rate),
+                    "n_samples": str(n), "start_s": repr(start_s)}
+            cid = self._writer.register_channel(f"/{name}/raw/{channel}", RAW_ENCODING,
+                                                raw_schema, meta)
+            data = codes.astype(dtype, copy=False)
+            for first in range(0, n, batch):
+                t = _ns(start_s + first / rate)
+                self._writer.add_message(cid, log_time=t, publish_time=t, sequence=first,
+                                         data=data[first:first + batch].tobytes())
+        self._add_plot(capture, name, rate, start_s, n)
+        meta = {"rate_hz": rate, "start_s": start_s, "n_samples": n,
+                "mode": getattr(capture, "mode", ""), "run": _plain(getattr(capture, "meta", {}))}
+        truth = getattr(capture, "truth", {}) or {}
+        for key in ("vd_harmonics", "rpm", "disk", "bias_m_s", "noise_m_s", "saturation"):
+            if key in truth:
+                meta[f"truth_{key}"] = _plain(truth[key])
+        self.add_metadata(f"capture/{name}", meta)
+        self.add_metadata(f"scaling/{name}", {ch: {"lsb": float(capture.lsb[ch]),
+                                                    "unit": _UNITS.get(ch, "")}
+                                              for ch in capture.codes})
+        if scenario is not None:
+            self._writer.add_metadata("scenario", {"toml": scenario})
+
+    def _add_plot(self, capture: Any, name: str, rate: float, start_s: float, n: int) -> None:
+        schema = self._schema(PLOT_SCHEMA, "jsonschema", json.dumps(_PLOT_JSON_SCHEMA).encode())
+        cid = self._writer.register_channel(f"/{name}/plot", "json", schema,
+                                            {"decimation": "block mean"})
+        step = max(1, round(rate / self.plot_rate_hz))
+        m = n // step
+        if m == 0:
+            return
+        means = {}
+        for field_name, (channel, scale) in PLOT_FIELDS.items():
+            if channel in capture.codes:
+                codes = np.asarray(capture.codes[channel][:m * step], dtype=float)
+                block_mean = codes.reshape(m, step).mean(axis=1)
+                means[field_name] = block_mean * capture.lsb[channel] * scale
+        for i in range(m):
+            t = _ns(start_s + (i * step + (step - 1) / 2) / rate)
+            body = {k: round(float(v[i]), 6) for k, v in means.items()}
+            self._writer.add_message(cid, log_time=t, publish_time=t, sequence=i,
+                                     data=json.dumps(body).encode())
+
+
+def _plain(value: Any) -> Any:
+    """numpy values and arrays as JSON-able Python data."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+_PLOT_JSON_SCHEMA = {
+    "title": PLOT_SCHEMA,
+    "description": "Block means of one capture for plotting (lossy; raw codes are on /raw/*).",
+    "type": "object",
+    "properties": {
+        "vm_mm_s": {"type": "number", "description": "measured velocity v_m, mm/s"},
+        "uf_mv": {"type": "number", "description": "controller output u_f, mV"},
+        "vr_mm_s": {"type": "number", "description": "reference velocity v_r, mm/s"},
+        "inj_mm_s": {"type": "number", "description": "injection, mm/s"},
+    },
+}
+
+_LOG_JSON_SCHEMA = {
+    "title": LOG_SCHEMA,
+    "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                       "nsec": {"type": "integer"}}},
+        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
+        "message": {"type": "string"},
+        "name": {"type": "string"},
+        "file": {"type": "string"},
+        "line": {"type": "integer"},
+    },
+}
+
+
+# -- reading --------------------------------------------------------------------------------
+@dataclass
+class RecordedCapture:
+    """A capture read back: codes bit-exact, their scaling, and its metadata.
+
+    Attributes
+    ----------
+    rate_hz, start_s : float
+    codes : dict of str to ndarray
+        The integer codes with the dtypes they were written with.
+    lsb : dict of str to float
+        SI value per code.
+    units : dict of str to str
+    meta : dict
+        The ``capture/<name>`` metadata (mode, run parameters, truth harmonics...).
+    """
+
+    rate_hz: float
+    start_s: float
+    codes: dict[str, np.ndarray]
+    lsb: dict[str, float]
+    units: dict[str, str]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(next(iter(self.codes.values())).shape[0])
+
+    def si(self, channel: str) -> np.ndarray:
+        """A channel in SI units (``units[channel]``)."""
+        return self.codes[channel] * self.lsb[channel]
+
+
+@dataclass
+class RecordingContents:
+    """Everything :func:`read_recording` found in a file."""
+
+    captures: dict[str, RecordedCapture]
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    logs: list[dict[str, Any]]
+
+    @property
+    def scenario_toml(self) -> str | None:
+        """The scenario TOML text, if the file has one."""
+        return self.metadata.get("scenario", {}).get("toml")
+
+
+def read_recording(path: str | Path) -> RecordingContents:
+    """Read a recording written by :class:`Recording`.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing, not MCAP, truncated or corrupt, or a raw channel is incomplete.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such recording")
+    try:
+        with path.open("rb") as stream:
+            reader = make_reader(stream, validate_crcs=True)
+            summary = reader.get_summary()
+            if summary is None:
+                raise RecordingError(f"{path}: no summary section (truncated recording?)")
+            raw: dict[str, dict[str, list[tuple[int, bytes]]]] = {}
+            chan_meta: dict[tuple[str, str], dict[str, str]] = {}
+            logs: list[dict[str, Any]] = []
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                parts = channel.topic.strip("/").split("/")
+                if len(parts) == 3 and parts[1] == "raw":
+                    raw.setdefault(parts[0], {}).setdefault(parts[2], []).append(
+                        (message.sequence, message.data))
+                    chan_meta[(parts[0], parts[2])] = dict(channel.metadata)
+                elif channel.topic == "/log":
+                    logs.append(json.loads(message.data))
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    except RecordingError:
+        raise
+    except (McapError, OSError, ValueError, KeyError, EOFError, AssertionError) as exc:
+        raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+    except Exception as exc:  # zstd and struct errors from a damaged chunk
+        raise RecordingError(f"{path}: corrupt recording ({type(exc).__name__}: {exc})") from None
+
+    captures = {}
+    for name, channels in raw.items():
+        codes, lsb, units = {}, {}, {}
+        rate = start = None
+        for ch, batches in channels.items():
+            meta = chan_meta[(name, ch)]
+            try:
+                dtype = np.dtype(meta["dtype"])
+                n = int(meta["n_samples"])
+                rate, start = float(meta["rate_hz"]), float(meta["start_s"])
+                lsb[ch] = float(meta["lsb"])
+            except (KeyError, TypeError, ValueError) as exc:
+                raise RecordingError(f"{path}: /{name}/raw/{ch} has bad metadata ({exc})") from None
+            units[ch] = meta.get("unit", "")
+            batches.sort(key=lambda b: b[0])
+            arr = np.frombuffer(b"".join(d for _, d in batches), dtype=dtype)
+            expected_first = 0
+            for first, d in batches:
+                if first != expected_first:
+                    raise RecordingError(
+                        f"{path}: /{name}/raw/{ch} misses samples at {expected_first}")
+                expected_first += len(d) // dtype.itemsize
+            if arr.size != n:
+                raise RecordingError(
+                    f"{path}: /{name}/raw/{ch} holds {arr.size} samples, metadata says {n}")
+            codes[ch] = arr.astype(dtype.newbyteorder("="))
+        cap_meta = {}
+        for k, v in metadata.get(f"capture/{name}", {}).items():
+            try:
+                cap_meta[k] = json.loads(v)
+            except json.JSONDecodeError:
+                cap_meta[k] = v
+        captures[name] = RecordedCapture(rate_hz=rate or 0.0, start_s=start or 0.0, codes=codes,
+                                         lsb=lsb, units=units, meta=cap_meta)
+    return RecordingContents(captures=captures, metadata=metadata, attachments=attachments,
+                             logs=logs)
