@@ -165,13 +165,21 @@ class Master:
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
-        self.stats = {"timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0}
+        self.stats = {
+            "timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0, "stray": 0
+        }
 
     # -- low level -------------------------------------------------------------------------
     def _send_step(self, step: Step) -> list[bytes]:
         timeout = getattr(self.timeouts, step.timeout)
         _, _, min_st = self.core.master_block if self.core.connected else (False, 1, 0)
         debug = log.isEnabledFor(logging.DEBUG)
+        # Whatever is already waiting answers no command of ours (a duplicated or late
+        # frame): drop it, or it would be taken for the response to this one.
+        stray = self.transport.flush()
+        if stray:
+            self.stats["stray"] += stray
+            log.debug("dropped %d stray packets before %s", stray, step.command.name)
         for index, packet in enumerate(step.packets):
             if index and min_st:
                 time.sleep(min_st * 1e-4)
@@ -215,12 +223,18 @@ class Master:
         raise XcpTimeoutError("the slave does not answer SYNCH: link lost or slave disconnected")
 
     def _exchange(
-        self, steps: tuple[Step, ...], idempotent: bool, skip_first: bool = False
-    ) -> list[bytes]:
-        """Run ``steps``; repeat them all after timeouts/transient errors if ``idempotent``.
+        self,
+        steps: tuple[Step, ...],
+        idempotent: bool,
+        skip_first: bool = False,
+        decode: Callable[[list[bytes]], Any] | None = None,
+    ) -> Any:
+        """Run ``steps`` and return ``decode(responses of the last step)`` (or the responses).
 
-        ``skip_first`` leaves out the first step on the first attempt only (a SET_MTA to
-        where the MTA already points).
+        After a timeout, a malformed response (``decode`` raising XcpPacketError: a stale
+        or truncated packet) or a transient error, the whole exchange is repeated if
+        ``idempotent``. ``skip_first`` leaves out the first step on the first attempt only
+        (a SET_MTA to where the MTA already points).
         """
         attempt = 0
         busy_until: float | None = None
@@ -229,7 +243,7 @@ class Master:
                 responses: list[bytes] = []
                 for step in steps[1:] if (skip_first and attempt == 0) else steps:
                     responses = self._send_step(step)
-                return responses
+                return decode(responses) if decode is not None else responses
             except XcpResponseError as exc:
                 if exc.code == ErrorCode.ERR_CMD_BUSY:
                     now = time.monotonic()
@@ -242,10 +256,11 @@ class Master:
                     raise
                 reason: XcpError = exc
             except (XcpTimeoutError, XcpPacketError) as exc:
-                if not self.core.connected:
-                    if isinstance(exc, XcpTimeoutError) and idempotent and attempt < self.retries:
+                if not self.core.connected:  # no SYNCH before CONNECT: just repeat
+                    if idempotent and attempt < self.retries:
                         attempt += 1
                         self.stats["repeats"] += 1
+                        self.transport.flush()
                         continue
                     raise
                 self._recover()
@@ -259,27 +274,70 @@ class Master:
                 self._recover()
 
     def _command(
-        self, packet: bytes, timeout: str = "t1", idempotent: bool = False
-    ) -> bytes:
+        self,
+        packet: bytes,
+        timeout: str = "t1",
+        idempotent: bool = False,
+        decode: Callable[[bytes], Any] | None = None,
+    ) -> Any:
+        """One command, one response; returns ``decode(response)`` or the response."""
         step = Step(Command(packet[0]), (packet,), 1, timeout)
-        return self._exchange((step,), idempotent)[0]
+        return self._exchange(
+            (step,), idempotent, decode=lambda r: decode(r[0]) if decode else r[0]
+        )
 
     def _require_connected(self) -> None:
         if not self.core.connected:
             raise XcpError("not connected: call connect() first")
 
     # -- session ---------------------------------------------------------------------------
-    def connect(self, mode: int = 0) -> ConnectInfo:
-        """CONNECT (mode 0 normal, 1 user defined), then GET_COMM_MODE_INFO and GET_STATUS."""
-        self.core.on_disconnect()
-        self.transport.flush()
-        info = decode_connect(self._command(encode(Command.CONNECT, mode), "t1", True))
-        self.core.on_connect(info)
-        if info.optional_info:
-            self.core.comm_mode = decode_comm_mode_info(
-                self._command(encode(Command.GET_COMM_MODE_INFO), idempotent=True)
+    def _drain(self, quiet_s: float = 0.005) -> int:
+        """Discard stale packets until the link has been quiet for ``quiet_s``."""
+        dropped = self.transport.flush()
+        while self.transport.receive(quiet_s) is not None:
+            dropped += 1
+        return dropped
+
+    def _decode_connect(self, packet: bytes) -> ConnectInfo:
+        info = decode_connect(packet)
+        limit = getattr(self.transport, "max_packet", 255)
+        if info.max_cto > limit:
+            raise XcpPacketError(
+                f"CONNECT reports MAX_CTO {info.max_cto}, more than this transport's "
+                f"{limit}-byte packets"
             )
-        self.get_status()
+        return info
+
+    def connect(self, mode: int = 0) -> ConnectInfo:
+        """CONNECT (mode 0 normal, 1 user defined), then GET_COMM_MODE_INFO and GET_STATUS.
+
+        The whole sequence is repeated (up to ``retries`` times) when a response does not
+        have the shape of the answer it stands for (a stale packet of an earlier session).
+        """
+        attempt = 0
+        while True:
+            self.core.on_disconnect()
+            self._drain()
+            try:
+                info = self._command(
+                    encode(Command.CONNECT, mode), "t1", True, self._decode_connect
+                )
+                self.core.on_connect(info)
+                if info.optional_info:
+                    self.core.comm_mode = self._command(
+                        encode(Command.GET_COMM_MODE_INFO),
+                        idempotent=True,
+                        decode=decode_comm_mode_info,
+                    )
+                self.get_status()
+                break
+            except XcpPacketError as exc:
+                if attempt >= self.retries:
+                    self.core.on_disconnect()
+                    raise
+                attempt += 1
+                self.stats["repeats"] += 1
+                log.warning("repeating CONNECT after: %s", exc)
         log.info(
             "connected: MAX_CTO %d, MAX_DTO %d, resources %s, protected %s, %s endian",
             info.max_cto,
@@ -370,7 +428,7 @@ class Master:
     def get_status(self) -> SessionState:
         """GET_STATUS; also refreshes :attr:`protection`."""
         self._require_connected()
-        state = decode_status(self._command(encode(Command.GET_STATUS), idempotent=True))
+        state = self._command(encode(Command.GET_STATUS), idempotent=True, decode=decode_status)
         self.protection = state.protection
         return state
 
@@ -423,11 +481,12 @@ class Master:
         for chunk in chunks:
             skip = chunk.steps[0].command == Command.SET_MTA and mta == chunk.address
             mta = None
-            responses = self._exchange(chunk.steps, idempotent, skip)
+            decode = (lambda r, c=chunk: self.core.upload_data(c, r)) if collect else None
+            result = self._exchange(chunk.steps, idempotent, skip, decode)
             if chunk.steps[-1].command != Command.SHORT_UPLOAD:
                 mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
             if collect:
-                out += self.core.upload_data(chunk, responses)
+                out += result
             done += chunk.length
             if progress is not None:
                 progress(done, total)
@@ -439,11 +498,13 @@ class Master:
         """Read ``n`` bytes from ``address``.
 
         SHORT_UPLOAD when it fits one packet, else SET_MTA + UPLOAD chunks in slave block
-        mode. With ``verify`` (default) a transfer of more than one packet is checked with
-        BUILD_CHECKSUM and repeated once on a mismatch.
+        mode. With ``verify`` (default) the bytes are checked with BUILD_CHECKSUM and the
+        transfer repeated once on a mismatch: XCP on CAN has no sequence counter, so a
+        duplicated or late frame can pair a response with the wrong command, and only the
+        end-to-end check turns that into a repeat or a clear error instead of wrong data.
         """
         self._require_connected()
-        bulk = n > self.core.max_cto - 1
+        bulk = n > 0
         for attempt in range(2):
             data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n, True)
             if not (verify and bulk):
@@ -467,12 +528,13 @@ class Master:
         """Write ``data`` at ``address`` (calibration memory).
 
         SHORT_DOWNLOAD for one packet, DOWNLOAD + DOWNLOAD_NEXT blocks in master block
-        mode, else DOWNLOAD_MAX packets. With ``verify`` (default) a transfer of more than
-        one packet is checked with BUILD_CHECKSUM and repeated once on a mismatch.
+        mode, else DOWNLOAD_MAX packets. With ``verify`` (default) the target range is
+        checked with BUILD_CHECKSUM and the write repeated once on a mismatch (see
+        :meth:`upload`).
         """
         self._require_connected()
         data = bytes(data)
-        bulk = len(data) > self.core.max_cto - 2
+        bulk = len(data) > 0
         for attempt in range(2):
             chunks = self.core.download_chunks(address, data)
             self._run_chunks(chunks, True, progress, len(data), False)
@@ -491,7 +553,7 @@ class Master:
         """BUILD_CHECKSUM over ``n`` bytes from ``address``: (checksum type, value)."""
         self._require_connected()
         (chunk,) = self.core.checksum_chunks(address, n, max(n, 1))
-        return decode_checksum(self._exchange(chunk.steps, True)[0])
+        return self._exchange(chunk.steps, True, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
         start = 0
@@ -499,7 +561,9 @@ class Master:
             length = min(self.checksum_block, len(data) - start)
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
             try:
-                kind, value = decode_checksum(self._exchange(chunk.steps, True)[0])
+                kind, value = self._exchange(
+                    chunk.steps, True, decode=lambda r: decode_checksum(r[0])
+                )
             except XcpResponseError as exc:
                 if exc.code == ErrorCode.ERR_OUT_OF_RANGE and len(exc.payload) >= 6:
                     limit = int.from_bytes(exc.payload[2:6], "little")
@@ -523,17 +587,14 @@ class Master:
     def verified_upload(
         self, address: int, n: int, progress: Progress | None = None
     ) -> bytes:
-        """:meth:`upload` checked with BUILD_CHECKSUM whatever its size."""
-        data = self.upload(address, n, progress, verify=False)
-        self._verify(address, data)
-        return data
+        """:meth:`upload` with the BUILD_CHECKSUM check, whatever the default says."""
+        return self.upload(address, n, progress, verify=True)
 
     def verified_download(
         self, address: int, data: bytes, progress: Progress | None = None
     ) -> None:
-        """:meth:`download` checked with BUILD_CHECKSUM whatever its size."""
-        self.download(address, data, progress, verify=False)
-        self._verify(address, bytes(data))
+        """:meth:`download` with the BUILD_CHECKSUM check, whatever the default says."""
+        self.download(address, data, progress, verify=True)
 
     # -- seed and key ----------------------------------------------------------------------
     def unlock(self, resource: Resource) -> Resource:
@@ -594,7 +655,7 @@ class Master:
         if CalPageMode(mode) not in (CalPageMode.ECU, CalPageMode.XCP):
             raise XcpArgumentError("GET_CAL_PAGE mode must be ECU or XCP access")
         packet = encode(Command.GET_CAL_PAGE, int(mode), segment)
-        return decode_cal_page(self._command(packet, idempotent=True))
+        return self._command(packet, idempotent=True, decode=decode_cal_page)
 
     def copy_cal_page(
         self, source_segment: int, source_page: int, dest_segment: int, dest_page: int

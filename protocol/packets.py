@@ -19,6 +19,7 @@ from protocol.constants import (
     PID_RESPONSE,
     PID_SERVICE,
     CalPageMode,
+    ChecksumType,
     Command,
     CommModeBasic,
     CommModeOptional,
@@ -246,9 +247,13 @@ def decode_connect(packet: bytes) -> ConnectInfo:
     """Decode the CONNECT response."""
     p = response_payload(packet, Command.CONNECT, 7)
     resource, basic, max_cto, max_dto, plv, tlv = struct.unpack_from("<BBBHBB", p)
-    info = ConnectInfo(
-        Resource(resource & 0x1D), CommModeBasic(basic & 0xC7), max_cto, max_dto, plv, tlv
-    )
+    # Reserved bits set, or a version other than 1.x: not a CONNECT response of XCP 1.x
+    # (typically a stale packet of an earlier exchange).
+    if resource & ~0x1D or basic & 0x38 or plv != 1:
+        raise XcpPacketError(
+            f"not an XCP 1.x CONNECT response: {bytes(packet[:8]).hex(' ')}"
+        )
+    info = ConnectInfo(Resource(resource), CommModeBasic(basic), max_cto, max_dto, plv, tlv)
     if max_cto < 8:
         raise XcpPacketError(f"CONNECT reports MAX_CTO {max_cto} < 8")
     if info.address_granularity == 0:
@@ -298,6 +303,8 @@ def decode_checksum(packet: bytes) -> tuple[int, int]:
     """Decode the BUILD_CHECKSUM response: (checksum type, checksum value)."""
     p = response_payload(packet, Command.BUILD_CHECKSUM, 7)
     kind, _, value = struct.unpack_from("<BHI", p)
+    if kind not in ChecksumType.__members__.values():
+        raise XcpPacketError(f"BUILD_CHECKSUM response with unknown checksum type 0x{kind:02X}")
     return kind, value
 
 
