@@ -195,6 +195,8 @@ class Master:
                     f"no response to {step.command.name} within {step.timeout} = {timeout:g} s"
                     f" ({len(responses)} of {step.responses} packets)"
                 )
+            if not packet:
+                continue  # not an XCP packet (an empty frame)
             if is_async(packet):
                 log.info("slave event/service packet %s", packet.hex(" "))
                 continue
