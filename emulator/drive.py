@@ -176,7 +176,7 @@ class Drive:
         self._harmonics = disk_harmonics(self.scenario, self._disk, self._rpm)
         self._table = revolution_table(self._harmonics)
         d = self.scenario.disk
-        seeds = np.random.SeedSequence([d.seed, self._disk, 0x5EED]).generate_state(2, np.uint64)
+        seeds = np.random.SeedSequence([d.seed, self._disk, 0x5EED]).generate_state(1, np.uint64)
         self._rng_state = seeds | np.uint64(1)   # xorshift state must be non-zero
 
     @property

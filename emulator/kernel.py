@@ -8,9 +8,10 @@ Per tick ``n`` (time ``t_n = n / loop_rate``), in this order:
 
 1. sample: ``v_m = k w + v_d(t_n) + bias + noise`` into the v_m ADC. The disturbance of one
    revolution is tabulated (emulator.disturbance.revolution_table) and interpolated linearly
-   at the disk position, which is computed from the run's start position at every tick
-   (``pos0 + n * dpos``, no accumulated drift). The noise is white, from a xorshift64*
-   generator through an inverse-CDF Gaussian table (:func:`gauss_table`);
+   at the disk position, which advances by ``dpos`` per tick and is re-anchored to the exact
+   ``pos0 + n * dpos`` every ``REANCHOR_TICKS`` ticks (no drift over long runs). The noise
+   is white, from a xorshift64* generator (one step per tick feeds both converters) through
+   an inverse-CDF Gaussian table (:func:`gauss_table`);
 2. the DSP (closed-loop modes) forms ``e = sat32(r - (c_vm << 16) + inj)`` and runs the
    direct-form-I second-order sections and the gain register exactly as docs/dsp_format.md
    specifies; in open-loop modes the DAC code comes from the caller (or is 0);
@@ -37,6 +38,7 @@ MODE_CLOSED = 1      # the controller runs (regulate, seek, inject)
 MODE_OPENLOOP = 2    # loop open, the caller supplies the DAC codes
 
 GAUSS_BINS = 4096
+REANCHOR_TICKS = 1024   # power of two
 
 # Indices of the saturation counters returned in ``stats``.
 STAT_CURRENT_CLIP = 0   # ticks with the driver current at its limit
@@ -72,26 +74,38 @@ def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _gauss(state: np.uint64, table: np.ndarray) -> tuple[np.uint64, float]:
-    """One unit-variance sample: xorshift64* (top 12 bits pick the bin, the next 40 the point
-    within it) and the inverse-CDF table."""
+def _gauss_pair(state: np.uint64, edge: np.ndarray,
+                slope: np.ndarray) -> tuple[np.uint64, float, float]:
+    """Two unit-variance samples from one xorshift64* step: each half of the 64-bit output
+    gives 12 bits for the bin and 20 bits for the point within it (inverse-CDF table)."""
     state ^= state >> np.uint64(12)
     state ^= state << np.uint64(25)
     state ^= state >> np.uint64(27)
     r = state * np.uint64(2685821657736338717)
-    idx = np.int64(r >> np.uint64(52))
-    frac = np.float64((r >> np.uint64(12)) & np.uint64(0xFFFFFFFFFF)) * (1.0 / 1099511627776.0)
-    return state, table[idx] + frac * (table[idx + 1] - table[idx])
+    ia = np.int64(r >> np.uint64(52))
+    fa = np.float64((r >> np.uint64(32)) & np.uint64(0xFFFFF))
+    ib = np.int64((r >> np.uint64(20)) & np.uint64(0xFFF))
+    fb = np.float64(r & np.uint64(0xFFFFF))
+    return state, edge[ia] + fa * slope[ia], edge[ib] + fb * slope[ib]
+
+
+# Rounding to the nearest code (half up) is floor(x + 0.5); the kernel computes it as
+# int(x + 0.5 + ADC_OFFSET) - ADC_OFFSET, a truncation of a positive number, which is one
+# instruction shorter on the loop's critical path. Exact for x > -ADC_OFFSET codes; the
+# physics bounds |x| far below that (the driver clips the current), and anything below
+# -2^(b-1) clips to the lowest code either way.
+ADC_OFFSET = 1 << 20
 
 
 @njit(cache=True, inline="always")
-def _adc(value: float, inv_lsb: float, lo: float, hi: float) -> tuple[int, bool]:
-    code = math.floor(value * inv_lsb + 0.5)
+def _adc(scaled: float, lo: int, hi: int) -> tuple[int, bool]:
+    """ADC code of ``scaled`` = value / LSB + 0.5 + ADC_OFFSET; returns (code, clipped)."""
+    code = int(scaled) - ADC_OFFSET
     if code > hi:
-        return int(hi), True
+        return hi, True
     if code < lo:
-        return int(lo), True
-    return int(code), False
+        return lo, True
+    return code, False
 
 
 @njit(cache=True, error_model="numpy")
@@ -127,8 +141,8 @@ def run_kernel(n_ticks, mode,
         DC bias of the v_m channel (m/s).
     gauss_table : float64[GAUSS_BINS + 1]
         Unit-variance inverse-CDF table (:func:`gauss_table`).
-    rng_state : uint64[2], *state*
-        xorshift64* states of the v_m and u_f noise generators.
+    rng_state : uint64[1], *state*
+        xorshift64* state of the noise generator (one step per tick gives both samples).
     noise_vm_std, noise_uf_std : float
         White noise at the converter inputs, rms (m/s, V); 0 means none.
     vm_lsb, uf_lsb, dac_lsb : float
@@ -158,13 +172,19 @@ def run_kernel(n_ticks, mode,
     """
     n_table = table.shape[0] - 1
     inv_table = 1.0 / n_table
-    rng_vm = rng_state[0]
-    rng_uf = rng_state[1]
+    rng = rng_state[0]
+    edge = gauss_table[:-1]
+    slope = (gauss_table[1:] - gauss_table[:-1]) * (1.0 / 1048576.0)
+    g_uf = 0.0
     n_sec = sections.shape[0]
-    adc_hi = float((1 << (adc_bits - 1)) - 1)
-    adc_lo = float(-(1 << (adc_bits - 1)))
+    adc_hi = (1 << (adc_bits - 1)) - 1
+    adc_lo = -(1 << (adc_bits - 1))
     inv_vm_lsb = 1.0 / vm_lsb
     inv_uf_lsb = 1.0 / uf_lsb
+    k_code = k_act * inv_vm_lsb            # v_m codes per unit of the state w
+    vm_offset = bias * inv_vm_lsb + 0.5 + ADC_OFFSET
+    uf_offset = 0.5 + ADC_OFFSET
+    dac_to_uf = dac_lsb * inv_uf_lsb       # u_f codes per DAC code
     dac_hi = (1 << (dac_bits - 1)) - 1
     dac_lo = -(1 << (dac_bits - 1))
     coef_round = np.int64(1) << (coef_frac - 1)
@@ -185,36 +205,43 @@ def run_kernel(n_ticks, mode,
     a20 = ad3[2, 0]
     a21 = ad3[2, 1]
     a22 = ad3[2, 2]
-    b0_ = bd3[0]
-    b1_ = bd3[1]
-    b2_ = bd3[2]
+    b0_ = bd3[0] * dac_lsb                 # the held input enters as a DAC code
+    b1_ = bd3[1] * dac_lsb
+    b2_ = bd3[2] * dac_lsb
     gain64 = np.int64(gain)
+    held = pipe[(wpos + 1) % n_pipe]       # delay_ticks = 1: the delay line in a register
 
     for n in range(n_ticks):
-        # -- disturbance: one revolution tabulated, position exact from the start angle ----
-        pos = pos0 + n * dpos
-        pos -= n_table * math.floor(pos * inv_table)
+        # -- disturbance: one revolution tabulated; the position advances by dpos per tick
+        #    and is re-anchored to the exact pos0 + n dpos every REANCHOR_TICKS ticks ------
+        if (n & (REANCHOR_TICKS - 1)) == 0:
+            pos = pos0 + n * dpos
+            pos -= n_table * math.floor(pos * inv_table)
+        else:
+            pos += dpos
+            if pos >= n_table:
+                pos -= n_table
         j = int(pos)
         if j >= n_table:
             j = n_table - 1
         frac = pos - j
         vd = table[j] + frac * (table[j + 1] - table[j])
-        # -- sampling ---------------------------------------------------------------------
-        vf = k_act * w
-        vm = vf + vd + bias
-        if has_noise_vm:
-            rng_vm, g = _gauss(rng_vm, gauss_table)
-            vm += noise_vm_std * g
-        c_vm, clipped = _adc(vm, inv_vm_lsb, adc_lo, adc_hi)
+        # -- sampling (everything but the state term first: shortest path from w) ----------
+        other = vd
+        if has_noise_vm or has_noise_uf:
+            rng, g_vm, g_uf = _gauss_pair(rng, edge, slope)
+            other += noise_vm_std * g_vm
+        c_vm, clipped = _adc(k_code * w + (other * inv_vm_lsb + vm_offset), adc_lo, adc_hi)
         if clipped:
             stats[STAT_VM_CLIP] += 1
         # -- DSP ----------------------------------------------------------------------------
         if mode == MODE_CLOSED:
-            e = -(np.int64(c_vm) << 16)
+            base = np.int64(0)
             if has_ref:
-                e += ref[n]
+                base += ref[n]
             if has_inj:
-                e += inj[n]
+                base += inj[n]
+            e = base - (np.int64(c_vm) << 16)
             if e > INT32_MAX:
                 e = np.int64(INT32_MAX)
                 stats[STAT_SIGNAL_SAT] += 1
@@ -223,8 +250,8 @@ def run_kernel(n_ticks, mode,
                 stats[STAT_SIGNAL_SAT] += 1
             sig = e
             for s in range(n_sec):
-                num = (sections[s, 0] * sig + sections[s, 1] * hist[s, 0]
-                       + sections[s, 2] * hist[s, 1])
+                num = (sections[s, 0] * sig
+                       + (sections[s, 1] * hist[s, 0] + sections[s, 2] * hist[s, 1]))
                 sh = shifts[s]
                 if sh >= 0:
                     num = num << sh
@@ -261,39 +288,42 @@ def run_kernel(n_ticks, mode,
         else:
             dac = np.int64(0)
         # -- DAC pipeline: the code computed delay_ticks ago is held over this tick ----------
-        pipe[wpos] = dac
-        wpos += 1
-        if wpos == n_pipe:
-            wpos = 0
-        applied = pipe[wpos]
-        u = applied * dac_lsb
-        uf = u
+        if n_pipe == 2:
+            applied = held
+            held = dac
+        else:
+            pipe[wpos] = dac
+            wpos += 1
+            if wpos == n_pipe:
+                wpos = 0
+            applied = pipe[wpos]
+        u = np.float64(applied)            # DAC code held over this tick
+        uf_scaled = u * dac_to_uf + uf_offset
         if has_noise_uf:
-            rng_uf, g = _gauss(rng_uf, gauss_table)
-            uf += noise_uf_std * g
-        c_uf, clipped = _adc(uf, inv_uf_lsb, adc_lo, adc_hi)
+            uf_scaled += noise_uf_std * inv_uf_lsb * g_uf
+        c_uf, clipped = _adc(uf_scaled, adc_lo, adc_hi)
         if clipped:
             stats[STAT_UF_CLIP] += 1
         # -- record -----------------------------------------------------------------------
-        i_out = i_c
-        if i_out > current_limit:
-            i_out = current_limit
-        elif i_out < -current_limit:
-            i_out = -current_limit
         if record:
+            i_out = i_c
+            if i_out > current_limit:
+                i_out = current_limit
+            elif i_out < -current_limit:
+                i_out = -current_limit
             out_vm[n] = c_vm
             out_uf[n] = c_uf
             out_dac[n] = dac
             out_vd[n] = vd
-            out_vf[n] = vf
+            out_vf[n] = k_act * w
             out_i[n] = i_out
             out_x[n] = k_act * q
         # -- physics over [t_n, t_n+1) ------------------------------------------------------
         i_next = a00 * i_c + b0_ * u
         if (-current_limit <= i_c <= current_limit
                 and -current_limit <= i_next <= current_limit):
-            q_next = a10 * i_c + a11 * q + a12 * w + b1_ * u
-            w_next = a20 * i_c + a21 * q + a22 * w + b2_ * u
+            q_next = b1_ * u + (a10 * i_c + a11 * q + a12 * w)
+            w_next = b2_ * u + (a20 * i_c + a21 * q + a22 * w)
         else:
             stats[STAT_CURRENT_CLIP] += 1
             i_held = 0.5 * (i_c + i_next)
@@ -310,8 +340,10 @@ def run_kernel(n_ticks, mode,
     x[0] = i_c
     x[1] = q
     x[2] = w
+    if n_pipe == 2:
+        # hand the register back in the ring's layout: the next tick reads pipe[wpos + 1]
+        pipe[(wpos + 1) % n_pipe] = held
     pipe_pos[0] = wpos
-    rng_state[0] = rng_vm
-    rng_state[1] = rng_uf
+    rng_state[0] = rng
     end = pos0 + n_ticks * dpos
     return end - n_table * math.floor(end * inv_table)
