@@ -1,0 +1,653 @@
+"""Safe flashing of a coefficient image: RAM trial, inactive bank, commit marker last.
+
+The procedure follows the field's conventions (XCP PGM; the A/B schemes of MCUboot and RAUC):
+
+1. **state** — read what the board holds before touching anything: the bank it booted, the
+   boot record (the commit marker), each bank's validity and CRC, the controller running, and
+   the traces of an interrupted earlier attempt (a torn bank, a missing boot record, a commit
+   not yet followed by a reset);
+2. **check** — the interlocks (:mod:`bench.interlocks`) on the image;
+3. **ram-trial** — download to the calibration RAM page and select it; **ram-seek** — run the
+   seek test through the injected callable; **ram-check** — the board loaded exactly this
+   image (``controller_crc``);
+   ``ram_only`` stops here, the trial image stays on the working page until the next reset;
+4. **unlock** — seed/key for PGM, PROGRAM_START;
+5. **program** — erase and program the INACTIVE bank only (the board refuses the other);
+6. **verify** — the board's BUILD_CHECKSUM against the host's CRC-32 (zlib), and the bank read
+   back and decoded as an image;
+7. **commit** — erase and program the boot record selecting the new bank: the last write;
+8. **reset** — PROGRAM_RESET, connect again;
+9. **reverify** — ``boot_source`` is the new bank, ``controller_crc`` is the image's CRC, the
+   boot record selects it;
+10. **health** — the seek test again on the controller booted from flash; if it fails, the
+    boot record is switched back to the old bank and the board reset (**revert**).
+
+A power cut at any point leaves the board booting a CRC-valid controller: the old one until
+the boot record is rewritten, then the new one (the board falls back to the other valid bank
+while the record is erased). :func:`read_state` reports what an interrupted attempt left;
+:func:`flash` with the same image resumes it (skipping what is already done), and
+:func:`rollback` undoes it (or, with nothing interrupted, switches back to the other bank).
+
+Every step is an event ``on_event(kind, message, data)`` (kinds ``flash.<step>``, the bench
+puts them on the MCAP log channel) and a log line.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import zlib
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from bench.errors import CheckFailed, LinkError, UsageError
+from bench.interlocks import board_format, dsp_format, run_interlocks
+from protocol import XcpError, image
+from protocol.constants import CalPageMode, ChecksumType, Resource
+from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "BankState",
+    "BoardState",
+    "FlashError",
+    "FlashResult",
+    "SeekTest",
+    "SeekVerdict",
+    "flash",
+    "read_identification",
+    "read_state",
+    "rollback",
+]
+
+#: ControllerSource values of the banks and their names
+BANK_A, BANK_B = 1, 2
+BANK_LETTER = {BANK_A: "A", BANK_B: "B"}
+_SEGMENT = {BANK_A: "FLASH_A", BANK_B: "FLASH_B"}
+_SOURCE_NAME = {0: "RAM", 1: "bank A", 2: "bank B", 3: "factory"}
+
+EventHook = Callable[[str, str, Mapping[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class SeekVerdict:
+    """The outcome of a seek test.
+
+    Attributes
+    ----------
+    passed : bool
+        Whether the seek met its limits.
+    message : str
+        One line for the operator.
+    data : dict
+        Figures (e.g. ``max_error_mm_s``, ``residual_mm_s``).
+    """
+
+    passed: bool
+    message: str = ""
+    data: Mapping[str, Any] = field(default_factory=dict)
+
+
+#: ``seek_test(master) -> SeekVerdict``: runs a seek on the controller the board runs now
+SeekTest = Callable[[Any], SeekVerdict]
+
+
+class FlashError(LinkError):
+    """The board failed or refused a step of the procedure (exit 3); ``step`` names it."""
+
+    def __init__(self, step: str, message: str) -> None:
+        super().__init__(f"flash {step}: {message}")
+        self.step = step
+
+
+@dataclass(frozen=True)
+class BankState:
+    """One flash bank as read back.
+
+    Attributes
+    ----------
+    bank : int
+        1 (A) or 2 (B).
+    erased : bool
+        The image area reads all 0xFF.
+    valid : bool
+        It holds an image the board would boot (format, loop rate, CRC, ranges).
+    crc32 : int or None
+        The image's CRC-32 when valid.
+    problem : str or None
+        Why a non-erased bank is not valid.
+    """
+
+    bank: int
+    erased: bool
+    valid: bool
+    crc32: int | None
+    problem: str | None
+
+    @property
+    def letter(self) -> str:
+        return BANK_LETTER[self.bank]
+
+    def describe(self) -> str:
+        if self.valid:
+            return f"bank {self.letter} valid (CRC 0x{self.crc32:08X})"
+        if self.erased:
+            return f"bank {self.letter} erased"
+        return f"bank {self.letter} INVALID ({self.problem})"
+
+
+@dataclass(frozen=True)
+class BoardState:
+    """What the board holds, read before (and after) a flash.
+
+    Attributes
+    ----------
+    board, firmware : str
+        Identification.
+    boot_source : int
+        What the last boot loaded (ControllerSource: 1 A, 2 B, 3 factory).
+    controller_source : int
+        Where the running controller came from (0 RAM page, 1 A, 2 B, 3 factory).
+    running_crc : int
+        CRC-32 of the running controller's image.
+    selected_bank : int or None
+        The bank the boot record selects; None when the record is erased or corrupt.
+    boot_sequence : int or None
+        The boot record's sequence number.
+    banks : dict of int to BankState
+    interrupted : tuple of str
+        Traces of an interrupted attempt: ``torn-bank``, ``no-boot-record``,
+        ``pending-reset`` (committed, not yet rebooted), ``fell-back`` (the record selects a
+        bank the board could not boot).
+    """
+
+    board: str
+    firmware: str
+    boot_source: int
+    controller_source: int
+    running_crc: int
+    selected_bank: int | None
+    boot_sequence: int | None
+    banks: dict[int, BankState]
+    interrupted: tuple[str, ...]
+
+    @property
+    def active_bank(self) -> int | None:
+        """The bank the board booted, None if it booted the factory controller."""
+        return self.boot_source if self.boot_source in BANK_LETTER else None
+
+    @property
+    def inactive_bank(self) -> int:
+        """The bank a new image goes to: never the one booted, nor a valid selected one."""
+        if self.active_bank is not None:
+            return BANK_B if self.active_bank == BANK_A else BANK_A
+        sel = self.selected_bank
+        if sel is not None and self.banks[sel].valid:
+            return BANK_B if sel == BANK_A else BANK_A
+        return BANK_A
+
+    def bank_with(self, crc32: int) -> int | None:
+        """The bank holding a valid image with this CRC, preferring the active one."""
+        order = [b for b in (self.active_bank, BANK_A, BANK_B) if b is not None]
+        for b in order:
+            if self.banks[b].valid and self.banks[b].crc32 == crc32:
+                return b
+        return None
+
+    def describe(self) -> str:
+        """One line: what runs, what the boot record says, the banks, what was interrupted."""
+        sel = "erased" if self.selected_bank is None else f"bank {BANK_LETTER[self.selected_bank]}"
+        parts = [f"booted {_SOURCE_NAME.get(self.boot_source, self.boot_source)}",
+                 f"running {_SOURCE_NAME.get(self.controller_source, '?')} "
+                 f"(CRC 0x{self.running_crc:08X})",
+                 f"boot record {sel}",
+                 *(self.banks[b].describe() for b in (BANK_A, BANK_B))]
+        if self.interrupted:
+            parts.append("interrupted attempt: " + ", ".join(self.interrupted))
+        return "; ".join(parts)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "board": self.board, "firmware": self.firmware,
+            "boot_source": self.boot_source, "controller_source": self.controller_source,
+            "running_crc": self.running_crc, "selected_bank": self.selected_bank,
+            "boot_sequence": self.boot_sequence,
+            "banks": {BANK_LETTER[b]: {"erased": s.erased, "valid": s.valid, "crc32": s.crc32,
+                                       "problem": s.problem} for b, s in self.banks.items()},
+            "interrupted": list(self.interrupted),
+        }
+
+
+@dataclass
+class FlashResult:
+    """What :func:`flash` or :func:`rollback` did.
+
+    Attributes
+    ----------
+    bank : int
+        The bank the board boots afterwards (1 A, 2 B); 0 after a RAM-only trial.
+    crc32 : int
+        CRC-32 of the image the board runs afterwards.
+    verified : bool
+        Board and host checksums agreed after the bank switch and the reset (RAM only: the
+        working page was verified and loaded).
+    found : BoardState
+        The state read before anything was done.
+    final : BoardState or None
+        The state read at the end (None after a RAM-only trial).
+    steps : list of str
+        The steps done, in order.
+    resumed : str or None
+        What an interrupted earlier attempt let this one skip.
+    reverted : bool
+        The health check failed and the board went back to the old bank.
+    seeks : list of SeekVerdict
+        The RAM trial's and the health check's seek tests.
+    """
+
+    bank: int
+    crc32: int
+    verified: bool
+    found: BoardState
+    final: BoardState | None = None
+    steps: list[str] = field(default_factory=list)
+    resumed: str | None = None
+    reverted: bool = False
+    seeks: list[SeekVerdict] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``flash`` section of summary.json (docs/summary.md)."""
+        return {"bank": int(self.bank), "crc32": int(self.crc32), "verified": bool(self.verified)}
+
+
+# ------------------------------------------------------------------------------------------
+# reading the board
+
+
+_ID_ITEMS = ("id_board", "id_firmware", "id_format_name", "id_coef_bits", "id_coef_frac",
+             "id_shift_min", "id_shift_max", "id_max_sections", "id_gain_frac",
+             "id_signal_frac", "id_acc_bits", "id_dac_bits", "id_adc_bits", "id_vm_full_scale",
+             "id_uf_full_scale", "id_loop_rate", "id_delay_ticks", "id_track_pitch")
+
+
+def read_identification(master: Any) -> dict[str, Any]:
+    """The board's identification block, by name (``id_board`` ... ``id_delay_ticks``)."""
+    return {name: master.read(name) for name in _ID_ITEMS}
+
+
+def _read_bank(master: Any, bank: int, ident: Mapping[str, Any]) -> BankState:
+    fmt = board_format(ident)
+    seg = master.memory_map.segment(_SEGMENT[bank])
+    size = image.image_size(dsp_format(fmt))
+    data = master.verified_upload(seg.address, size)
+    if data == b"\xff" * size:
+        return BankState(bank, True, False, None, None)
+    try:
+        img = image.unpack(data, dsp_format(fmt), fmt.loop_rate_hz)
+    except image.ImageError as exc:
+        return BankState(bank, False, False, None, str(exc))
+    return BankState(bank, False, True, img.crc32, None)
+
+
+def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardState:
+    """Read the board's flash state (banks, boot record, what runs) without changing it.
+
+    Parameters
+    ----------
+    master : protocol.Master
+        Connected, with the board's memory map.
+    ident : dict, optional
+        :func:`read_identification` (read here if not given).
+
+    Raises
+    ------
+    protocol.XcpError
+        If the board does not answer.
+    """
+    ident = ident or read_identification(master)
+    boot = master.memory_map.segment("BOOT")
+    record = master.verified_upload(boot.address, BOOT_RECORD_SIZE)
+    parsed = parse_boot_record(record)
+    banks = {b: _read_bank(master, b, ident) for b in (BANK_A, BANK_B)}
+    boot_source = int(master.read("boot_source"))
+    selected = parsed[0] if parsed else None
+    findings = []
+    if any(not s.erased and not s.valid for s in banks.values()):
+        findings.append("torn-bank")
+    if parsed is None and any(s.valid for s in banks.values()):
+        findings.append("no-boot-record")
+    if selected is not None and not banks[selected].valid:
+        findings.append("fell-back")
+    elif selected is not None and selected != boot_source:
+        findings.append("pending-reset")
+    return BoardState(
+        board=str(ident["id_board"]), firmware=str(ident["id_firmware"]),
+        boot_source=boot_source, controller_source=int(master.read("controller_source")),
+        running_crc=int(master.read("controller_crc")), selected_bank=selected,
+        boot_sequence=parsed[1] if parsed else None, banks=banks,
+        interrupted=tuple(findings))
+
+
+# ------------------------------------------------------------------------------------------
+# the procedure
+
+
+class _Run:
+    """Events, step bookkeeping and error translation shared by flash and rollback."""
+
+    def __init__(self, master: Any, on_event: EventHook | None,
+                 reconnect: Callable[[], None] | None) -> None:
+        self.master = master
+        self.on_event = on_event
+        self.steps: list[str] = []
+        self._reconnect = reconnect
+
+    def event(self, step: str, message: str, **data: Any) -> None:
+        log.info("flash %s: %s", step, message)
+        if self.on_event is not None:
+            self.on_event(f"flash.{step}", message, data)
+
+    @contextmanager
+    def step(self, name: str) -> Iterator[None]:
+        try:
+            yield
+        except XcpError as exc:
+            self.event("error", f"{name} failed: {exc}", step=name)
+            raise FlashError(name, str(exc)) from exc
+        self.steps.append(name)
+
+    def reconnect(self, attempts: int = 50, pause_s: float = 0.05) -> None:
+        """Connect again after PROGRAM_RESET (the board takes a moment to boot)."""
+        if self._reconnect is not None:
+            self._reconnect()
+            return
+        last: Exception | None = None
+        for _ in range(attempts):
+            try:
+                self.master.connect()
+                return
+            except XcpError as exc:
+                last = exc
+                time.sleep(pause_s)
+        raise FlashError("reset", f"the board did not come back after the reset: {last}")
+
+    # -- PGM building blocks --------------------------------------------------------------
+    def start_programming(self) -> None:
+        with self.step("unlock"):
+            self.master.unlock(Resource.PGM)
+            self.master.program_start()
+        self.event("unlock", "PGM unlocked by seed and key, programming started")
+
+    def write_boot_record(self, bank: int, sequence: int) -> None:
+        seg = self.master.memory_map.segment("BOOT")
+        record = boot_record(bank, sequence)
+        with self.step("commit"):
+            self.master.program_clear(seg.address, seg.size)
+            self.master.program(seg.address, record)
+            back = self.master.verified_upload(seg.address, len(record))
+        if parse_boot_record(back) != (bank, sequence & 0xFFFFFFFF):
+            raise FlashError("commit", f"the boot record reads back as {back.hex()}")
+        self.event("commit", f"boot record selects bank {BANK_LETTER[bank]} "
+                             f"(sequence {sequence})", bank=bank, sequence=sequence)
+
+    def reset(self) -> None:
+        with self.step("reset"):
+            self.master.program_reset()
+            self.reconnect()
+        self.event("reset", "PROGRAM_RESET: the board rebooted and answered CONNECT")
+
+
+def _expect_running(run: _Run, bank: int, crc32: int, ident: Mapping[str, Any]) -> BoardState:
+    with run.step("reverify"):
+        state = read_state(run.master, ident)
+    problems = []
+    if state.boot_source != bank:
+        problems.append(f"booted {_SOURCE_NAME.get(state.boot_source, state.boot_source)}, "
+                        f"not bank {BANK_LETTER[bank]}")
+    if state.running_crc != crc32:
+        problems.append(f"runs CRC 0x{state.running_crc:08X}, not 0x{crc32:08X}")
+    if state.selected_bank != bank:
+        problems.append("the boot record does not select it")
+    if problems:
+        run.event("reverify", "; ".join(problems), state=state.as_dict())
+        raise FlashError("reverify", "; ".join(problems))
+    run.event("reverify", f"bank {BANK_LETTER[bank]} boots and runs CRC 0x{crc32:08X}",
+              state=state.as_dict())
+    return state
+
+
+def _seek(run: _Run, seek_test: SeekTest, step: str) -> SeekVerdict:
+    with run.step(step):
+        verdict = seek_test(run.master)
+    if not isinstance(verdict, SeekVerdict):
+        raise TypeError(f"seek_test returned {type(verdict).__name__}, not a SeekVerdict")
+    run.event(step, f"seek test {'passed' if verdict.passed else 'FAILED'}"
+                    f"{': ' + verdict.message if verdict.message else ''}",
+              passed=verdict.passed, **dict(verdict.data))
+    return verdict
+
+
+def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = False,
+          plant: Any = None, seek: Any = None, on_event: EventHook | None = None,
+          reconnect: Callable[[], None] | None = None) -> FlashResult:
+    """Trial ``data`` on the RAM page and, if the seek test passes, commit it to flash.
+
+    Parameters
+    ----------
+    master : protocol.Master
+        Connected to the board, with its memory map.
+    data : bytes
+        The coefficient image (:func:`protocol.image.pack`).
+    seek_test : callable
+        ``seek_test(master) -> SeekVerdict`` on the controller the board runs now; run on the
+        RAM trial and as the health check after the reset.
+    ram_only : bool
+        Stop after the RAM trial (the image stays on the working page until the next reset).
+    plant : design.plant.Plant, optional
+        The designer's plant, scaled by K_c: enables the stability and current interlocks
+        (without it only the image and format checks run, and the event says so).
+    seek : bench.interlocks.SeekSpec, optional
+        The seek the current interlock simulates (default: the board's defaults).
+    on_event : callable, optional
+        ``on_event(kind, message, data)`` for every step.
+    reconnect : callable, optional
+        Connect again after the reset (default: ``master.connect()``, retried for ~2.5 s).
+
+    Returns
+    -------
+    FlashResult
+
+    Raises
+    ------
+    InterlockError
+        The image was refused before anything was sent (exit 1).
+    CheckFailed
+        The RAM trial's seek test failed (flash untouched), or the health check failed (the
+        board was reverted to the old bank).
+    FlashError
+        The board failed or refused a step (exit 3); the message names the step.
+    """
+    run = _Run(master, on_event, reconnect)
+    data = bytes(data)
+    with run.step("state"):
+        ident = read_identification(master)
+        found = read_state(master, ident)
+    run.event("state", found.describe(), state=found.as_dict())
+
+    fmt = board_format(ident)
+    checks = ("image", "stability", "current") if plant is not None else ("image",)
+    _, report = run_interlocks(data, fmt, plant, seek, checks)
+    crc = image.unpack(data).crc32
+    run.steps.append("check")
+    run.event("check", f"image CRC 0x{crc:08X} passes the interlocks ({', '.join(checks)})"
+              + ("" if plant is not None else "; no plant given: stability and current "
+                 "interlocks not run"), crc32=crc, checks=list(checks), **report.as_dict())
+    result = FlashResult(bank=0, crc32=crc, verified=False, found=found, steps=run.steps)
+
+    # already done (e.g. an earlier attempt got through its reset before it was cut)?
+    if (not ram_only and found.active_bank is not None and found.selected_bank ==
+            found.active_bank and found.banks[found.active_bank].crc32 == crc
+            and found.running_crc == crc):
+        result.resumed = "already-flashed"
+        run.event("resume", f"bank {BANK_LETTER[found.active_bank]} already holds and runs "
+                            "this image: nothing to program")
+        result.final = _expect_running(run, found.active_bank, crc, ident)
+        result.seeks.append(verdict := _seek(run, seek_test, "health"))
+        if not verdict.passed:
+            raise CheckFailed(f"health check failed on the flashed image: {verdict.message}")
+        result.bank, result.verified = found.active_bank, True
+        return result
+
+    # RAM trial
+    cal = master.memory_map.segment("CAL")
+    with run.step("ram-trial"):
+        master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, 0, 0)
+        master.verified_download(cal.address, data)
+    run.event("ram-trial", f"image downloaded to the working page (0x{cal.address:08X}) and "
+                           "verified", address=cal.address, size=len(data))
+    verdict = _seek(run, seek_test, "ram-seek")
+    result.seeks.append(verdict)
+    with run.step("ram-check"):
+        loaded_crc = int(master.read("controller_crc"))
+        source = int(master.read("controller_source"))
+    if loaded_crc != crc or source != 0:
+        raise FlashError("ram-check", f"the board ran CRC 0x{loaded_crc:08X} from "
+                         f"{_SOURCE_NAME.get(source, source)}, not the trial image")
+    if not verdict.passed:
+        with run.step("ram-restore"):
+            master.copy_cal_page(0, 1, 0, 0)
+        run.event("ram-restore", "working page restored from the flash reference")
+        raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
+    if ram_only:
+        result.verified = True
+        run.event("done", "RAM trial passed; flash untouched (the trial image runs until the "
+                          "next reset)", crc32=crc)
+        return result
+
+    # program the inactive bank, unless an interrupted attempt already got further
+    target, plan = found.inactive_bank, "program"
+    active = found.active_bank
+    if active is not None and found.banks[active].crc32 == crc and found.running_crc == crc:
+        target, plan = active, "commit"          # booted by fall-back, record missing
+        result.resumed = "booted-uncommitted"
+    elif found.banks[target].valid and found.banks[target].crc32 == crc:
+        if found.selected_bank == target:
+            plan, result.resumed = "reset", "pending-reset"
+        else:
+            plan, result.resumed = "commit", "programmed"
+    old_bank = next((b for b in (active, BANK_A, BANK_B)
+                     if b is not None and b != target and found.banks[b].valid), None)
+    if result.resumed:
+        run.event("resume", f"an interrupted attempt left bank {BANK_LETTER[target]} holding "
+                            f"this image ({result.resumed}): next step {plan}",
+                  resumed=result.resumed, bank=target)
+    if plan != "reset":
+        run.start_programming()
+        if plan == "program":
+            _program_bank(run, target, data)
+        _verify_bank(run, target, data)
+        run.write_boot_record(target, (found.boot_sequence or 0) + 1)
+    run.reset()
+    result.final = _expect_running(run, target, crc, ident)
+    result.bank, result.verified = target, True
+
+    verdict = _seek(run, seek_test, "health")
+    result.seeks.append(verdict)
+    if verdict.passed:
+        run.event("done", f"bank {BANK_LETTER[target]} committed and healthy "
+                          f"(CRC 0x{crc:08X})", bank=target, crc32=crc)
+        return result
+    # health check failed: back to the old bank
+    if old_bank is None or not result.final.banks[old_bank].valid:
+        raise CheckFailed(f"health check failed ({verdict.message}) and there is no earlier "
+                          f"bank to revert to: the board runs the new image from bank "
+                          f"{BANK_LETTER[target]}")
+    run.event("revert", f"health check failed: switching back to bank {BANK_LETTER[old_bank]}")
+    run.start_programming()
+    run.write_boot_record(old_bank, (result.final.boot_sequence or 0) + 1)
+    run.reset()
+    old_crc = result.final.banks[old_bank].crc32 or 0
+    result.final = _expect_running(run, old_bank, old_crc, ident)
+    result.bank, result.crc32, result.reverted = old_bank, old_crc, True
+    raise CheckFailed(f"health check failed after the reset ({verdict.message}); reverted to "
+                      f"bank {BANK_LETTER[old_bank]} (CRC 0x{old_crc:08X})")
+
+
+def _program_bank(run: _Run, bank: int, data: bytes) -> None:
+    seg = run.master.memory_map.segment(_SEGMENT[bank])
+    with run.step("program"):
+        run.master.program_clear(seg.address, seg.size)
+        run.master.program(seg.address, data, verify=False)
+    run.event("program", f"bank {BANK_LETTER[bank]} erased and programmed ({len(data)} bytes)",
+              bank=bank, address=seg.address, size=len(data))
+
+
+def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
+    seg = run.master.memory_map.segment(_SEGMENT[bank])
+    host = zlib.crc32(data)
+    with run.step("verify"):
+        kind, board = run.master.build_checksum(seg.address, len(data))
+        back = run.master.upload(seg.address, len(data), verify=False)
+    if kind != ChecksumType.XCP_CRC_32 or board != host:
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board checksum 0x{board:08X} "
+                                   f"(type 0x{kind:02X}), host CRC-32 0x{host:08X}")
+    if back != data or image.validate(back) is not None:
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]} reads back differently")
+    run.event("verify", f"bank {BANK_LETTER[bank]}: board BUILD_CHECKSUM = host CRC-32 = "
+                        f"0x{host:08X}", bank=bank, crc32=host)
+
+
+def rollback(master: Any, *, on_event: EventHook | None = None,
+             reconnect: Callable[[], None] | None = None) -> FlashResult:
+    """Undo the last change to the board's flash.
+
+    With an interrupted attempt (torn bank, missing boot record, pending reset, fall-back),
+    the board is made to keep the controller it runs now: the boot record is rewritten to
+    select the bank it booted, and the board reset. Otherwise the boot record is switched to
+    the other bank, which must hold a valid image.
+
+    Raises
+    ------
+    UsageError
+        Nothing to roll back to (the other bank is not valid, or the board runs its factory
+        controller with no valid bank).
+    FlashError
+        The board failed or refused a step.
+    """
+    run = _Run(master, on_event, reconnect)
+    with run.step("state"):
+        ident = read_identification(master)
+        found = read_state(master, ident)
+    run.event("state", found.describe(), state=found.as_dict())
+    if found.interrupted and found.active_bank is not None:
+        target = found.active_bank
+        why = (f"undoing the interrupted attempt ({', '.join(found.interrupted)}): keeping "
+               f"bank {BANK_LETTER[target]}")
+    else:
+        if found.active_bank is None:
+            raise UsageError("rollback: the board runs its factory controller; no bank to "
+                             "roll back from")
+        target = found.inactive_bank
+        if not found.banks[target].valid:
+            raise UsageError(f"rollback: {found.banks[target].describe()}: nothing to roll "
+                             "back to")
+        why = f"switching back to bank {BANK_LETTER[target]}"
+    run.event("rollback", why, bank=target)
+    crc = found.banks[target].crc32 or 0
+    run.start_programming()
+    for bank, st in found.banks.items():
+        if bank != target and not st.erased and not st.valid:
+            seg = master.memory_map.segment(_SEGMENT[bank])
+            with run.step("erase"):
+                master.program_clear(seg.address, seg.size)
+            run.event("erase", f"torn bank {st.letter} erased", bank=bank)
+    run.write_boot_record(target, (found.boot_sequence or 0) + 1)
+    run.reset()
+    final = _expect_running(run, target, crc, ident)
+    run.event("done", f"board boots bank {BANK_LETTER[target]} (CRC 0x{crc:08X})",
+              bank=target, crc32=crc)
+    return FlashResult(bank=target, crc32=crc, verified=True, found=found, final=final,
+                       steps=run.steps, resumed="rollback")
