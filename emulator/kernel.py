@@ -57,8 +57,8 @@ def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
 
     ``bins`` equal-probability bins, each sampled uniformly between its quantile edges (linear
     interpolation of the inverse CDF). The two outer bins end where a uniform bin has the mean
-    of the true Gaussian tail (4.0 sigma after scaling, for 4096 bins), and the table is scaled so the
-    variance of the generated samples is exactly 1.
+    of the true Gaussian tail, and the table is scaled so the variance of the generated
+    samples is exactly 1 (the tails end at 4.0 sigma for 4096 bins).
     """
     from scipy.special import ndtri
 
