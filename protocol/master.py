@@ -735,13 +735,17 @@ class Master:
             return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
         return values[0].item() if item.count == 1 else values.copy()
 
-    def write(self, name: str, value: Any) -> None:
+    def write(self, name: str, value: Any, verify: bool = True) -> None:
         """Write ``value`` (in the item's unit) to item ``name`` after checking access,
-        shape, type and limits here, before anything goes on the wire."""
+        shape, type and limits here, before anything goes on the wire.
+
+        ``verify=False`` skips the BUILD_CHECKSUM read-back, for command registers whose
+        content changes as soon as they are written.
+        """
         item = self.item(name)
         if item.access != "RW":
             raise XcpArgumentError(f"{name} is read-only (access {item.access!r})")
-        self.download(item.address, encode_item_value(item, value))
+        self.download(item.address, encode_item_value(item, value), verify=verify)
 
 
 def encode_item_value(item: Any, value: Any) -> bytes:

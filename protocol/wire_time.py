@@ -18,6 +18,8 @@ mode).
 
 from __future__ import annotations
 
+import functools
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -39,34 +41,74 @@ def can_dlc_length(n: int, fd: bool) -> int:
     raise AssertionError("unreachable")
 
 
-def _bits(value: int, width: int) -> list[int]:
-    return [(value >> (width - 1 - i)) & 1 for i in range(width)]
+def _bits(value: int, width: int) -> str:
+    """``value`` as ``width`` bits, most significant first, as a '0'/'1' string."""
+    return format(value, f"0{width}b") if width else ""
 
 
-def _crc15(bits: list[int]) -> int:
-    crc = 0
+def _payload_bits(data: bytes) -> str:
+    return _bits(int.from_bytes(data, "big"), 8 * len(data))
+
+
+def _crc15_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = (crc << 1) ^ (0x4599 if crc & 0x4000 else 0)
+        table.append(crc & 0x7FFF)
+    return table
+
+
+_CRC15_TABLE = _crc15_table()
+
+
+def _crc15_bits(bits: str, crc: int = 0) -> int:
+    """CAN CRC-15 (polynomial 0x4599, MSB first) of a bit string, continuing from ``crc``."""
     for bit in bits:
-        feedback = bit ^ ((crc >> 14) & 1)
+        feedback = (bit == "1") ^ ((crc >> 14) & 1)
         crc = (crc << 1) & 0x7FFF
         if feedback:
             crc ^= 0x4599
     return crc
 
 
-def _stuff_count(bits: list[int]) -> int:
-    """Number of stuff bits the CAN rule (after 5 equal bits, insert the complement) adds."""
+def _crc15_bytes(data: bytes, crc: int) -> int:
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ _CRC15_TABLE[((crc >> 7) ^ byte) & 0xFF]
+    return crc
+
+
+_LONG_RUNS = re.compile("0{4,}|1{4,}")
+
+
+def _stuff_count(bits: str) -> int:
+    """Number of stuff bits the CAN rule (after 5 equal bits, insert the complement) adds.
+
+    Works on runs of equal bits: a run of L bits preceded by a stuff bit of its own value
+    (a carry, left by a run whose count ended exactly on a stuff bit) gets
+    (carry + L) // 5 stuff bits. Only runs of 4 or more bits can stuff or carry, so only
+    those are visited.
+    """
     count = 0
-    run = 0
-    last = -1
-    for bit in bits:
-        if bit == last:
-            run += 1
-        else:
-            last, run = bit, 1
-        if run == 5:
-            count += 1
-            last, run = 1 - bit, 1  # the stuff bit starts a new run
+    carry_at = -1  # where a run would have to start to inherit a carry
+    for run in _LONG_RUNS.finditer(bits):
+        start, end = run.span()
+        total = end - start + (1 if start == carry_at else 0)
+        count += total // 5
+        carry_at = end if total % 5 == 0 else -1
     return count
+
+
+@functools.lru_cache(maxsize=256)
+def _classic_head(can_id: int, dlc: int, extended: bool) -> tuple[str, int]:
+    """Bits from SOF to the end of DLC of a classic data frame, and the CRC-15 after them."""
+    if extended:
+        head = "0" + _bits(can_id >> 18, 11) + "11" + _bits(can_id & 0x3FFFF, 18) + "000"
+    else:
+        head = "0" + _bits(can_id, 11) + "000"  # SOF, ID, RTR, IDE, r0
+    head += _bits(dlc, 4)
+    return head, _crc15_bits(head)
 
 
 @dataclass(frozen=True)
@@ -108,32 +150,21 @@ class WireTimeModel:
         ``data`` is the payload as sent (already padded to a valid DLC length).
         """
         n = len(data)
-        payload = [b for byte in data for b in _bits(byte, 8)]
+        payload = _payload_bits(data)
         if self.kind == "can":
-            dlc = n
-            if self.extended_id:
-                head = (
-                    [0]
-                    + _bits(can_id >> 18, 11)
-                    + [1, 1]
-                    + _bits(can_id & 0x3FFFF, 18)
-                    + [0, 0, 0]
-                    + _bits(dlc, 4)
-                )
-            else:
-                head = [0] + _bits(can_id, 11) + [0, 0, 0] + _bits(dlc, 4)
-            stuffed = head + payload
-            stuffed += _bits(_crc15(stuffed), 15)
+            head, crc = _classic_head(can_id, n, self.extended_id)
+            crc = _crc15_bytes(data, crc)
+            stuffed = head + payload + _bits(crc, 15)
             total = len(stuffed) + _stuff_count(stuffed) + 1 + 2 + 7 + 3  # CRC del, ACK, EOF, IFS
             return total, 0
         # CAN FD: dynamic stuffing from SOF to the end of the data field.
         dlc = CAN_FD_LENGTHS.index(n)
         if self.extended_id:
-            arb = [0] + _bits(can_id >> 18, 11) + [1, 1] + _bits(can_id & 0x3FFFF, 18) + [0]
+            arb = "0" + _bits(can_id >> 18, 11) + "11" + _bits(can_id & 0x3FFFF, 18) + "0"
         else:
-            arb = [0] + _bits(can_id, 11) + [0, 0]  # SOF, ID, RRS, IDE
-        arb += [1, 0, 1]  # FDF, res, BRS
-        data_phase = [0] + _bits(dlc, 4) + payload  # ESI, DLC, data
+            arb = "0" + _bits(can_id, 11) + "00"  # SOF, ID, RRS, IDE
+        arb += "101"  # FDF, res, BRS
+        data_phase = "0" + _bits(dlc, 4) + payload  # ESI, DLC, data
         stuff = _stuff_count(arb + data_phase)
         crc_len = 17 if n <= 16 else 21
         # stuff count (4) + CRC, with a fixed stuff bit before and after every 4 bits.
@@ -173,14 +204,15 @@ class WirePacer:
     Parameters
     ----------
     max_lead_s : float
-        How far a frame may be handed over ahead of its modelled end on the wire, s.
+        How far a frame may be handed over ahead of its modelled end on the wire, s; when
+        the schedule gets further ahead, the sender sleeps until it is half that.
     clock, sleep : callables
         Injected for tests (default ``time.monotonic`` and ``time.sleep``).
     """
 
     def __init__(
         self,
-        max_lead_s: float = 0.002,
+        max_lead_s: float = 0.004,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -200,12 +232,16 @@ class WirePacer:
 
     def spend(self, seconds: float) -> None:
         """Occupy the wire for ``seconds``; return no earlier than ``max_lead_s`` before
-        the frame has left it."""
+        the frame has left it (sleeping when needed)."""
         with self._lock:
             now = self._clock()
             self._free_at = max(now, self._free_at) + seconds
             self.busy_s += seconds
-            wake = self._free_at - self.max_lead_s
-        delay = wake - self._clock()
-        if delay > 0:
-            self._sleep(delay)
+            lead = self._free_at - now
+            # Hysteresis: once the lead passes max_lead_s, sleep it down to half, so that
+            # sleeps are few and long and their overshoot only eats lead, never wire time.
+            wake = self._free_at - self.max_lead_s / 2 if lead > self.max_lead_s else None
+        if wake is not None:
+            delay = wake - self._clock()
+            if delay > 0:
+                self._sleep(delay)

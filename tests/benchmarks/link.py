@@ -43,8 +43,17 @@ def sxi_capacity(model: WireTimeModel, framing: SxiFraming, max_cto: int) -> flo
     return (max_cto - 1) / model.serial_time(frame)
 
 
-def measure(link, n_bytes: int, repeat: int) -> tuple[float, float]:
-    """Best-of-``repeat`` (upload, download) throughput, bytes/s, of ``n_bytes``."""
+def _wire_idle_time(transport) -> float:
+    """Monotonic time at which the link's wire has carried everything handed to it."""
+    pacer = getattr(transport, "pacer", None)
+    now = time.monotonic()
+    return max(now, pacer.free_at) if pacer is not None else now
+
+
+def measure(link, n_bytes: int, repeat: int, transfers: int = 8) -> tuple[float, float]:
+    """Best-of-``repeat`` (upload, download) throughput, bytes/s, of ``transfers``
+    back-to-back transfers of ``n_bytes``, timed from an idle wire until the wire has
+    carried the last frame (frames may be handed over up to the pacer's lead early)."""
     board = FakeBoard()
     with link(board) as (transport, _slave):
         master = Master(transport)
@@ -52,15 +61,21 @@ def measure(link, n_bytes: int, repeat: int) -> tuple[float, float]:
         data = os.urandom(n_bytes)
         up, down = [], []
         for _ in range(repeat):
-            t0 = time.perf_counter()
-            master.download(RAM_BASE, data, verify=False)
-            t1 = time.perf_counter()
-            got = master.upload(RAM_BASE, n_bytes, verify=False)
-            t2 = time.perf_counter()
-            if got != data:
+            time.sleep(max(0.0, _wire_idle_time(transport) - time.monotonic()))
+            t0 = time.monotonic()
+            for _ in range(transfers):
+                master.download(RAM_BASE, data, verify=False)
+            t1 = _wire_idle_time(transport)
+            time.sleep(max(0.0, t1 - time.monotonic()))
+            t1 = time.monotonic()
+            for _ in range(transfers):
+                got = master.upload(RAM_BASE, n_bytes, verify=False)
+            t2 = _wire_idle_time(transport)
+            if got != data or bytes(board.ram[:n_bytes]) != data:
                 raise SystemExit("benchmark transfer was not bit-exact")
-            down.append(n_bytes / (t1 - t0))
-            up.append(n_bytes / (t2 - t1))
+            down.append(transfers * n_bytes / (t1 - t0))
+            up.append(transfers * n_bytes / (t2 - t1))
+            time.sleep(max(0.0, t2 - time.monotonic()))
         master.disconnect()
     return max(up), max(down)
 
@@ -84,7 +99,7 @@ def main() -> None:
         ("SxI 921600 baud", lambda b: serial_link(b, wire=sxi, baudrate=921_600),
          sxi_capacity(sxi, framing, 255), 253 / 254),
     ]
-    print(f"transfer {n} bytes, best of {args.repeat}; wire time on")
+    print(f"8 transfers of {n} bytes, best of {args.repeat}; wire time on")
     header = f"{'link':24s} {'capacity':>10s} {'upload':>18s} {'download':>18s} {'dl ceiling':>10s}"
     print(header)
     for name, link, capacity, ceiling in cases:

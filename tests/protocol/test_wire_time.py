@@ -102,6 +102,7 @@ def test_pacer_chains_frames_without_accumulating_sleep_overshoot():
     # 1000 frames of 100 us take 100 ms of wire: the clock ran to within the lead of it
     elapsed = clock.now - 100.0
     assert 0.098 - 1e-9 <= elapsed <= 0.1 + 300e-6
+    assert len(clock.slept) < 100  # few long sleeps, not one per frame
     assert pacer.busy_s == pytest.approx(0.1)
 
 
@@ -113,3 +114,14 @@ def test_pacer_treats_a_gap_as_idle_wire():
     start = clock.now
     pacer.spend(1e-3)
     assert pacer.free_at == pytest.approx(start + 1e-3)
+
+
+def test_can_fd_dynamic_stuffing_matches_a_literal_bit_stream():
+    model = WireTimeModel("canfd", 1e6)
+    for _ in range(30):
+        data = os.urandom(64)
+        arb = [0] + [(0x7F1 >> (10 - i)) & 1 for i in range(11)] + [0, 0, 1, 0, 1]
+        dyn = arb + [0, 1, 1, 1, 1] + [(b >> (7 - i)) & 1 for b in data for i in range(8)]
+        # stuff count + CRC-21 with fixed stuff bits (4 + 21 + 7), then the 13 tail bits
+        expected = reference_stuffed_length(dyn) + 4 + 21 + 7 + 13
+        assert model.can_frame_bits(0x7F1, data) == (expected, 0)
