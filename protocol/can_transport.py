@@ -11,7 +11,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import can
@@ -113,7 +112,6 @@ class CanTransport:
             self.tx_id, self.rx_id = self.ids.slave_to_master, self.ids.master_to_slave
         mask = 0x1FFFFFFF if self.ids.extended else 0x7FF
         bus.set_filters([{"can_id": self.rx_id, "can_mask": mask, "extended": self.ids.extended}])
-        self._pending: deque[bytes] = deque()
         self.frames_sent = 0
         self.frames_received = 0
 
@@ -153,8 +151,6 @@ class CanTransport:
 
     def receive(self, timeout: float) -> bytes | None:
         """Return the next XCP packet (padding included) or None after ``timeout`` s."""
-        if self._pending:
-            return self._pending.popleft()
         deadline = time.monotonic() + max(0.0, timeout)
         while True:
             remaining = deadline - time.monotonic()
@@ -166,8 +162,7 @@ class CanTransport:
 
     def flush(self) -> int:
         """Discard the frames already received; return how many."""
-        count = len(self._pending)
-        self._pending.clear()
+        count = 0
         while True:
             message = self.bus.recv(timeout=0.0)
             if message is None:

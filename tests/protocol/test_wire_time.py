@@ -125,3 +125,29 @@ def test_can_fd_dynamic_stuffing_matches_a_literal_bit_stream():
         # stuff count + CRC-21 with fixed stuff bits (4 + 21 + 7), then the 13 tail bits
         expected = reference_stuffed_length(dyn) + 4 + 21 + 7 + 13
         assert model.can_frame_bits(0x7F1, data) == (expected, 0)
+
+
+@pytest.mark.parametrize("kind", ["can", "sxi"])
+def test_with_wire_time_a_transfer_never_beats_the_wire(kind):
+    import time
+
+    from protocol.master import Master
+    from tests.protocol.fake_board import RAM_BASE, FakeBoard
+    from tests.protocol.links import can_link, serial_link
+
+    n = 1000
+    if kind == "can":
+        link = can_link(FakeBoard(), wire=WireTimeModel("can", 125_000))
+        # at least n/7 response frames of at least 47 + 64 bits (unstuffed, 8 bytes)
+        floor_s = (n // 7) * 111 / 125_000
+    else:
+        link = serial_link(FakeBoard(), wire=WireTimeModel("sxi", 115_200), baudrate=115_200)
+        floor_s = n * 10 / 115_200  # the data bytes alone, 10 bit times each
+    with link as (transport, _):
+        master = Master(transport)
+        master.connect()
+        time.sleep(0.01)
+        start = time.monotonic()
+        master.upload(RAM_BASE, n, verify=False)
+        elapsed = time.monotonic() - start
+    assert elapsed >= floor_s - transport.pacer.max_lead_s
