@@ -209,6 +209,16 @@ def run_kernel(n_ticks, mode,
     b1_ = bd3[1] * dac_lsb
     b2_ = bd3[2] * dac_lsb
     gain64 = np.int64(gain)
+    s0b0 = sections[0, 0]
+    s0b1 = sections[0, 1]
+    s0b2 = sections[0, 2]
+    s0a1 = sections[0, 3]
+    s0a2 = sections[0, 4]
+    s0sh = shifts[0]
+    h0x1 = hist[0, 0]
+    h0x2 = hist[0, 1]
+    h0y1 = hist[0, 2]
+    h0y2 = hist[0, 3]
     held = pipe[(wpos + 1) % n_pipe]       # delay_ticks = 1: the delay line in a register
 
     for n in range(n_ticks):
@@ -248,8 +258,26 @@ def run_kernel(n_ticks, mode,
             elif e < INT32_MIN:
                 e = np.int64(INT32_MIN)
                 stats[STAT_SIGNAL_SAT] += 1
-            sig = e
-            for s in range(n_sec):
+            # section 0 with its coefficients and history in registers (the common
+            # low-order case), further sections from the arrays
+            num = s0b0 * e + (s0b1 * h0x1 + s0b2 * h0x2)
+            if s0sh >= 0:
+                num = num << s0sh
+            else:
+                num = num >> (-s0sh)
+            y = (num - (s0a1 * h0y1 + s0a2 * h0y2) + coef_round) >> coef_frac
+            if y > INT32_MAX:
+                y = np.int64(INT32_MAX)
+                stats[STAT_SIGNAL_SAT] += 1
+            elif y < INT32_MIN:
+                y = np.int64(INT32_MIN)
+                stats[STAT_SIGNAL_SAT] += 1
+            h0x2 = h0x1
+            h0x1 = e
+            h0y2 = h0y1
+            h0y1 = y
+            sig = y
+            for s in range(1, n_sec):
                 num = (sections[s, 0] * sig
                        + (sections[s, 1] * hist[s, 0] + sections[s, 2] * hist[s, 1]))
                 sh = shifts[s]
@@ -340,6 +368,10 @@ def run_kernel(n_ticks, mode,
     x[0] = i_c
     x[1] = q
     x[2] = w
+    hist[0, 0] = h0x1
+    hist[0, 1] = h0x2
+    hist[0, 2] = h0y1
+    hist[0, 3] = h0y2
     if n_pipe == 2:
         # hand the register back in the ring's layout: the next tick reads pipe[wpos + 1]
         pipe[(wpos + 1) % n_pipe] = held
