@@ -27,6 +27,7 @@ import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Any
 
 from protocol.errors import XcpArgumentError, XcpFramingError
 from protocol.slave_core import XcpSlave
@@ -174,7 +175,9 @@ class SxiDeframer:
         ``duplicate``, ``lost``).
     """
 
-    def __init__(self, framing: SxiFraming | None = None, inter_byte_timeout_s: float = 0.02):
+    def __init__(
+        self, framing: SxiFraming | None = None, inter_byte_timeout_s: float = 0.02
+    ) -> None:
         self.framing = framing or SxiFraming()
         self.inter_byte_timeout_s = inter_byte_timeout_s
         self.errors: Counter[str] = Counter()
@@ -323,7 +326,8 @@ class SerialTransport:
     port : serial.SerialBase or str
         An open port (anything with ``read``, ``write``, ``timeout``, ``in_waiting``) or a
         pyserial URL/device (``/dev/ttyUSB0``, a pty path, ``socket://host:port``,
-        ``loop://``), opened with ``serial.serial_for_url``.
+        ``loop://``), opened with ``serial.serial_for_url``. An open port's ``timeout`` is
+        set to ``poll_s``.
     framing : SxiFraming
         The framing variant.
     baudrate : int
@@ -341,7 +345,7 @@ class SerialTransport:
 
     def __init__(
         self,
-        port,
+        port: Any,
         framing: SxiFraming | None = None,
         baudrate: int = 921600,
         wire: WireTimeModel | None = None,
@@ -407,7 +411,7 @@ class SerialTransport:
 
 
 def serve_serial(
-    port,
+    port: Any,
     slave: XcpSlave,
     framing: SxiFraming | None = None,
     stop_event: threading.Event | None = None,
