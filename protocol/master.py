@@ -728,12 +728,34 @@ class Master:
     def read(self, name: str) -> Any:
         """Read item ``name``: a Python scalar (count 1), a numpy array, or a str."""
         item = self.item(name)
-        dtype = np.dtype(item.dtype)
-        raw = self.upload(item.address, dtype.itemsize * item.count)
-        values = np.frombuffer(raw, dtype=dtype)
-        if dtype.kind == "S":
-            return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
-        return values[0].item() if item.count == 1 else values.copy()
+        return _decode_item(item, self.upload(item.address, _item_end(item) - item.address))
+
+    def read_many(self, names: list[str], max_span: int = 4096) -> dict[str, Any]:
+        """Read several items with one verified upload of the span that covers them.
+
+        Cheaper than :meth:`read` per item when they sit close together (one SHORT_UPLOAD
+        or UPLOAD chunk series and one BUILD_CHECKSUM instead of one pair per item).
+        Items further apart than ``max_span`` bytes are read in separate spans.
+        """
+        items = sorted((self.item(name) for name in names), key=lambda i: i.address)
+        values: dict[str, Any] = {}
+        group: list[Any] = []
+
+        def flush_group() -> None:
+            start = group[0].address
+            end = max(_item_end(i) for i in group)
+            raw = self.upload(start, end - start)
+            for it in group:
+                values[it.name] = _decode_item(it, raw[it.address - start : _item_end(it) - start])
+
+        for it in items:
+            if group and _item_end(it) - group[0].address > max_span:
+                flush_group()
+                group = []
+            group.append(it)
+        if group:
+            flush_group()
+        return {name: values[name] for name in names}
 
     def write(self, name: str, value: Any, verify: bool = True) -> None:
         """Write ``value`` (in the item's unit) to item ``name`` after checking access,
@@ -746,6 +768,19 @@ class Master:
         if item.access != "RW":
             raise XcpArgumentError(f"{name} is read-only (access {item.access!r})")
         self.download(item.address, encode_item_value(item, value), verify=verify)
+
+
+def _item_end(item: Any) -> int:
+    return int(item.address) + np.dtype(item.dtype).itemsize * int(item.count)
+
+
+def _decode_item(item: Any, raw: bytes) -> Any:
+    """The value of ``item`` in ``raw``: Python scalar (count 1), ndarray, or str."""
+    dtype = np.dtype(item.dtype)
+    values = np.frombuffer(raw, dtype=dtype)
+    if dtype.kind == "S":
+        return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
+    return values[0].item() if item.count == 1 else values.copy()
 
 
 def encode_item_value(item: Any, value: Any) -> bytes:

@@ -124,6 +124,17 @@ def test_read_write_by_name_with_types_units_limits(link, board):
         assert master.read("rpm") == 7200  # nothing bad reached the board
 
 
+def test_read_many_matches_single_reads(board):
+    with can_link(board) as (transport, _), Master(transport, FAKE_MAP, timeouts=FAST) as master:
+        master.write("gain", -3.25)
+        master.write("rpm", 5400)
+        master.write("offset", -7)
+        values = master.read_many(["offset", "gain", "rpm", "board_name"], max_span=64)
+        assert values == {"offset": -7, "gain": -3.25, "rpm": 5400,
+                          "board_name": "FAKE-BOARD 1.0"}
+        assert list(values) == ["offset", "gain", "rpm", "board_name"]
+
+
 def test_slave_errors_surface_with_their_code(board):
     with can_link(board) as (transport, _), Master(transport, timeouts=FAST) as master:
         with pytest.raises(XcpResponseError) as info:
