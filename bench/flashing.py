@@ -345,10 +345,10 @@ class _Run:
         self.steps: list[str] = []
         self._reconnect = reconnect
 
-    def event(self, step: str, message: str, **data: Any) -> None:
-        log.info("flash %s: %s", step, message)
+    def event(self, kind: str, message: str, **data: Any) -> None:
+        log.info("flash %s: %s", kind, message)
         if self.on_event is not None:
-            self.on_event(f"flash.{step}", message, data)
+            self.on_event(f"flash.{kind}", message, data)
 
     @contextmanager
     def step(self, name: str) -> Iterator[None]:
@@ -510,17 +510,17 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
                            "verified", address=cal.address, size=len(data))
     verdict = _seek(run, seek_test, "ram-seek")
     result.seeks.append(verdict)
+    if not verdict.passed:
+        with run.step("ram-restore"):
+            master.copy_cal_page(0, 1, 0, 0)
+        run.event("ram-restore", "working page restored from the flash reference")
+        raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
     with run.step("ram-check"):
         loaded_crc = int(master.read("controller_crc"))
         source = int(master.read("controller_source"))
     if loaded_crc != crc or source != 0:
         raise FlashError("ram-check", f"the board ran CRC 0x{loaded_crc:08X} from "
                          f"{_SOURCE_NAME.get(source, source)}, not the trial image")
-    if not verdict.passed:
-        with run.step("ram-restore"):
-            master.copy_cal_page(0, 1, 0, 0)
-        run.event("ram-restore", "working page restored from the flash reference")
-        raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
     if ram_only:
         result.verified = True
         run.event("done", "RAM trial passed; flash untouched (the trial image runs until the "
@@ -544,8 +544,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         run.event("resume", f"an interrupted attempt left bank {BANK_LETTER[target]} holding "
                             f"this image ({result.resumed}): next step {plan}",
                   resumed=result.resumed, bank=target)
+    run.start_programming()                   # PROGRAM_RESET needs PGM unlocked too
     if plan != "reset":
-        run.start_programming()
         if plan == "program":
             _program_bank(run, target, data)
         _verify_bank(run, target, data)
