@@ -1,9 +1,10 @@
 """XCP on CAN: one XCP packet per CAN (FD) frame, on any python-can Bus.
 
 The caller makes the Bus (``can.Bus(interface=..., channel=..., fd=...)``, a config file or
-the environment) and owns it; the transport installs a receive filter for its identifier and
-never shuts the bus down. Classic frames are padded to 8 bytes, CAN FD frames to the next
-valid DLC length, with ``pad_byte`` (default 0x55: 0x00 maximizes stuff bits).
+the environment) and owns it; the transport installs a receive filter for its identifier
+(replacing the bus's filters: give XCP its own Bus object) and never shuts the bus down.
+Classic frames are padded to 8 bytes, CAN FD frames to the next valid DLC length, with
+``pad_byte`` (default 0x55: 0x00 maximizes stuff bits).
 """
 
 from __future__ import annotations
