@@ -14,7 +14,7 @@ import sys
 from bench.errors import EXIT_USAGE, BenchError
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
-COMMANDS = ["simulate", "emulate", "a2l", "design", "report"]
+COMMANDS = ["run", "simulate", "emulate", "a2l", "design", "flash", "report"]
 
 log = logging.getLogger("fineseek")
 
@@ -26,9 +26,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress (INFO)")
+    parser.add_argument("--json", action="store_true", help="machine-readable output on stdout")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         importlib.import_module(f"bench.commands.{name}").register(sub)
+    # the global options also work after the subcommand (fineseek run --json); SUPPRESS keeps
+    # a subcommand from overriding the value given before it
+    for subparser in sub.choices.values():
+        have = subparser._option_string_actions
+        if "--json" not in have:
+            subparser.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                                   help="machine-readable output on stdout")
+        if "--debug" not in have:
+            subparser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                                   help="show tracebacks and debug logs")
     return parser
 
 
