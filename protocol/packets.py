@@ -222,6 +222,8 @@ def response_payload(packet: bytes, command: int, minimum: int = 0) -> bytes:
     XcpPacketError
         The packet is empty, has another PID, or has fewer than ``minimum`` payload bytes.
     """
+    if packet and packet[0] == PID_RESPONSE and len(packet) > minimum:
+        return bytes(packet[1:])  # the common case, kept cheap: it runs for every packet
     name = command_name(command)
     if not packet:
         raise XcpPacketError(f"empty response to {name}")

@@ -19,7 +19,6 @@ mode).
 from __future__ import annotations
 
 import functools
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -44,10 +43,6 @@ def can_dlc_length(n: int, fd: bool) -> int:
 def _bits(value: int, width: int) -> str:
     """``value`` as ``width`` bits, most significant first, as a '0'/'1' string."""
     return format(value, f"0{width}b") if width else ""
-
-
-def _payload_bits(data: bytes) -> str:
-    return _bits(int.from_bytes(data, "big"), 8 * len(data))
 
 
 def _crc15_table() -> list[int]:
@@ -79,36 +74,74 @@ def _crc15_bytes(data: bytes, crc: int) -> int:
     return crc
 
 
-_LONG_RUNS = re.compile("0{4,}|1{4,}")
-
-
-def _stuff_count(bits: str) -> int:
-    """Number of stuff bits the CAN rule (after 5 equal bits, insert the complement) adds.
-
-    Works on runs of equal bits: a run of L bits preceded by a stuff bit of its own value
-    (a carry, left by a run whose count ended exactly on a stuff bit) gets
-    (carry + L) // 5 stuff bits. Only runs of 4 or more bits can stuff or carry, so only
-    those are visited.
-    """
+def _walk(bits: str, last: int = -1, run: int = 0) -> tuple[int, int, int]:
+    """Run the CAN stuffing rule (after 5 equal bits, insert the complement, which counts
+    in the next run) over ``bits`` from state (last bit, run length); return the new state
+    and the number of stuff bits inserted."""
     count = 0
-    carry_at = -1  # where a run would have to start to inherit a carry
-    for run in _LONG_RUNS.finditer(bits):
-        start, end = run.span()
-        total = end - start + (1 if start == carry_at else 0)
-        count += total // 5
-        carry_at = end if total % 5 == 0 else -1
-    return count
+    for ch in bits:
+        bit = 1 if ch == "1" else 0
+        if bit == last:
+            run += 1
+        else:
+            last, run = bit, 1
+        if run == 5:
+            count += 1
+            last, run = 1 - bit, 1
+    return last, run, count
+
+
+def _stuff_table() -> list[list[tuple[int, int]]]:
+    """For each stuffing state (index last * 5 + run, run 1..4) and byte: (next state,
+    stuff bits inserted while sending the byte's 8 bits)."""
+    table: list[list[tuple[int, int]]] = [[] for _ in range(10)]
+    for last in (0, 1):
+        for run in range(1, 5):
+            for byte in range(256):
+                new_last, new_run, count = _walk(format(byte, "08b"), last, run)
+                table[last * 5 + run].append((new_last * 5 + new_run, count))
+    return table
+
+
+_STUFF_TABLE = _stuff_table()
+
+
+def _stuff_bytes(data: bytes, state: int) -> tuple[int, int]:
+    """Continue the stuffing rule over whole bytes from ``state``: (state, stuff bits)."""
+    count = 0
+    table = _STUFF_TABLE
+    for byte in data:
+        state, c = table[state][byte]
+        count += c
+    return state, count
 
 
 @functools.lru_cache(maxsize=256)
-def _classic_head(can_id: int, dlc: int, extended: bool) -> tuple[str, int]:
-    """Bits from SOF to the end of DLC of a classic data frame, and the CRC-15 after them."""
+def _classic_head(can_id: int, dlc: int, extended: bool) -> tuple[int, int, int, int]:
+    """SOF to the end of DLC of a classic data frame: (bits, stuff bits, stuffing state,
+    CRC-15 so far)."""
     if extended:
         head = "0" + _bits(can_id >> 18, 11) + "11" + _bits(can_id & 0x3FFFF, 18) + "000"
     else:
         head = "0" + _bits(can_id, 11) + "000"  # SOF, ID, RTR, IDE, r0
     head += _bits(dlc, 4)
-    return head, _crc15_bits(head)
+    last, run, count = _walk(head)
+    return len(head), count, last * 5 + run, _crc15_bits(head)
+
+
+@functools.lru_cache(maxsize=256)
+def _fd_head(can_id: int, dlc: int, extended: bool) -> tuple[int, int, int, int, int]:
+    """CAN FD from SOF to the end of DLC: (arbitration-phase bits and stuff bits up to BRS,
+    data-phase bits and stuff bits of ESI + DLC, stuffing state)."""
+    if extended:
+        arb = "0" + _bits(can_id >> 18, 11) + "11" + _bits(can_id & 0x3FFFF, 18) + "0"
+    else:
+        arb = "0" + _bits(can_id, 11) + "00"  # SOF, ID, RRS, IDE
+    arb += "101"  # FDF, res, BRS
+    last, run, arb_stuff = _walk(arb)
+    esi_dlc = "0" + _bits(dlc, 4)
+    last, run, dlc_stuff = _walk(esi_dlc, last, run)
+    return len(arb), arb_stuff, len(esi_dlc), dlc_stuff, last * 5 + run
 
 
 @dataclass(frozen=True)
@@ -150,28 +183,23 @@ class WireTimeModel:
         ``data`` is the payload as sent (already padded to a valid DLC length).
         """
         n = len(data)
-        payload = _payload_bits(data)
         if self.kind == "can":
-            head, crc = _classic_head(can_id, n, self.extended_id)
+            head_bits, stuff, state, crc = _classic_head(can_id, n, self.extended_id)
+            state, data_stuff = _stuff_bytes(data, state)
             crc = _crc15_bytes(data, crc)
-            stuffed = head + payload + _bits(crc, 15)
-            total = len(stuffed) + _stuff_count(stuffed) + 1 + 2 + 7 + 3  # CRC del, ACK, EOF, IFS
-            return total, 0
-        # CAN FD: dynamic stuffing from SOF to the end of the data field.
-        dlc = CAN_FD_LENGTHS.index(n)
-        if self.extended_id:
-            arb = "0" + _bits(can_id >> 18, 11) + "11" + _bits(can_id & 0x3FFFF, 18) + "0"
-        else:
-            arb = "0" + _bits(can_id, 11) + "00"  # SOF, ID, RRS, IDE
-        arb += "101"  # FDF, res, BRS
-        data_phase = "0" + _bits(dlc, 4) + payload  # ESI, DLC, data
-        stuff = _stuff_count(arb + data_phase)
+            _, _, crc_stuff = _walk(_bits(crc, 15), state // 5, state % 5)
+            stuffed = head_bits + 8 * n + 15 + stuff + data_stuff + crc_stuff
+            return stuffed + 1 + 2 + 7 + 3, 0  # CRC delimiter, ACK, EOF, intermission
+        # CAN FD: dynamic stuffing from SOF to the end of the data field, fixed after.
+        arb_bits, arb_stuff, esi_dlc_bits, dlc_stuff, state = _fd_head(
+            can_id, CAN_FD_LENGTHS.index(n), self.extended_id
+        )
+        _, data_stuff = _stuff_bytes(data, state)
         crc_len = 17 if n <= 16 else 21
         # stuff count (4) + CRC, with a fixed stuff bit before and after every 4 bits.
         crc_field = 4 + crc_len + 1 + (4 + crc_len - 1) // 4
-        arb_stuff = _stuff_count(arb)
-        n_arb = len(arb) + arb_stuff
-        n_data = len(data_phase) + (stuff - arb_stuff) + crc_field
+        n_arb = arb_bits + arb_stuff
+        n_data = esi_dlc_bits + dlc_stuff + 8 * n + data_stuff + crc_field
         tail = 1 + 2 + 7 + 3  # CRC delimiter, ACK slot + delimiter, EOF, intermission
         if self.data_bitrate is None:
             return n_arb + n_data + tail, 0
