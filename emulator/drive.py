@@ -156,9 +156,11 @@ class Drive:
     def set_rpm(self, rpm: float) -> None:
         """Change the disk speed; the disk angle is continuous, amplitudes follow the rpm."""
         rpm = float(rpm)
-        if not 0.0 <= rpm <= 60.0 * self.scenario.dsp.loop_rate_hz / 2 / max(
-                len(self.scenario.disk.harmonics_mm_s), 1):
-            raise EmulatorError(f"rpm {rpm} is negative or puts harmonics above Nyquist")
+        n_harmonics = max(len(self.scenario.disk.harmonics_mm_s), 1)
+        max_rpm = 60.0 * (self.scenario.dsp.loop_rate_hz / 2) / n_harmonics
+        if not np.isfinite(rpm) or not 0.0 <= rpm < max_rpm:
+            raise EmulatorError(
+                f"rpm {rpm} must be in [0, {max_rpm:.0f}) (harmonics stay below Nyquist)")
         self._rpm = rpm
         self._harmonics = disk_harmonics(self.scenario, self._disk, rpm)
         self._table = revolution_table(self._harmonics)
