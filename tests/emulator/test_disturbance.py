@@ -80,3 +80,19 @@ def test_disk_keeps_turning_across_calls_and_speed_changes(scenario):
     turned = b.truth["vd_harmonics"]["phase_rad"][0] + 2 * np.pi * 120.0 * len(b) / b.rate_hz
     assert np.angle(np.exp(1j * (c.truth["vd_harmonics"]["phase_rad"][0] - turned))) == \
         pytest.approx(0.0, abs=1e-9)
+
+
+def test_rotation_phase_does_not_drift_over_long_runs(scenario):
+    """After 20 s of virtual time (10 million ticks in uneven chunks) the disk is where
+    2 pi f t puts it: the measured fundamental's phase matches the analytic one."""
+    sc = scenario.replace(disk={"noise_mm_s": 0.0})
+    drive = Drive(sc)
+    for n in (3_000_001, 4_000_000, 2_999_999):
+        drive.run(n, "idle", record=False)
+    cap = drive.run(50000, "idle")
+    f0 = 120.0
+    phase0 = disk_harmonics(sc, 0).phase_rad[0]
+    analytic = phase0 + 2 * np.pi * f0 * cap.start_s
+    measured = np.angle(phasor(cap.vm, f0, cap.rate_hz))
+    assert cap.start_s == pytest.approx(20.0)
+    assert np.angle(np.exp(1j * (measured - analytic))) == pytest.approx(0.0, abs=2e-3)
