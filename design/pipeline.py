@@ -52,8 +52,8 @@ class DesignResult:
                 "robust_gamma_worst": float(r.robust_gamma_worst),
                 "gamma_w": float(r.gamma_w),
                 "crossover_hz": [float(f) for f in r.crossover_hz],
-                "phase_margin_deg": float(r.phase_margin_deg),
-                "gain_margin_db": float(r.gain_margin_db),
+                "phase_margin_deg": _finite_or_none(r.phase_margin_deg),
+                "gain_margin_db": _finite_or_none(r.gain_margin_db),
                 "peak_controller_gain": float(r.peak_controller_gain),
                 "state_space": {"A": ss.A.tolist(), "B": ss.B.tolist(), "C": ss.C.tolist(),
                                 "D": ss.D.tolist()},
@@ -74,6 +74,11 @@ class DesignResult:
                 "gain_margin_bits": self.realization.gain_margin_bits,
             },
         }
+
+
+def _finite_or_none(x: float) -> float | None:
+    """JSON has no infinity: an infinite margin (no crossing) is written as null."""
+    return float(x) if np.isfinite(x) else None
 
 
 def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,

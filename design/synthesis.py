@@ -447,9 +447,8 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     log.info("lambda search: lambda = %.4g, gamma = %.5g (%d LMIs)", lam, gamma_opt,
              len(history))
 
-    gamma_b = gamma_opt * (1.0 + options.backoff)
-    sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, gamma_max=gamma_b,
-                                 lmi=lmi)
+    sol, gs, gamma_b = _conditioned_solve(plant, weight, lam, channels, options, lmi,
+                                          gamma_opt)
     controller = condition_controller(_controller_from(gs, sol, options.time_scale_rad_s),
                                       options.implementation.loop_rate_hz / 10.0)
     ver = verify(controller, plant, weight, k_c=k_c, n_samples=options.samples,
@@ -457,6 +456,29 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     result = SynthesisResult(controller, gamma_b, lam, ver, channels, history)
     _check_against_lmi(result)
     return result
+
+
+def _conditioned_solve(plant: Plant, weight: control.TransferFunction, lam: float,
+                       channels: Channels, options: SynthesisOptions, lmi: HinfLmi,
+                       gamma_opt: float) -> tuple[LmiSolution, GeneralizedPlant, float]:
+    """The final solve at the chosen lambda: minimize tr X + tr Y at gamma slightly above the
+    optimum (a well-conditioned controller). On badly conditioned data the interior-point
+    solver can fail on that problem although it solved the gamma minimization; then the
+    back-off is widened, and as a last resort the gamma-minimizing solution itself is used.
+    Whatever comes out is verified independently by the caller."""
+    for backoff in (options.backoff, max(0.1, 3 * options.backoff), 0.3):
+        gamma_b = gamma_opt * (1.0 + backoff)
+        try:
+            sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options,
+                                         gamma_max=gamma_b, lmi=lmi)
+            return sol, gs, gamma_b
+        except InfeasibleError as exc:
+            log.warning("conditioned solve at gamma %.4g failed (%s); widening the back-off",
+                        gamma_b, exc)
+    sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, lmi=lmi)
+    log.warning("using the gamma-minimizing solution at lambda %.4g (gamma %.4g)", lam,
+                sol.gamma)
+    return sol, gs, sol.gamma
 
 
 def _check_weight(weight: control.TransferFunction) -> None:
