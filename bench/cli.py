@@ -14,7 +14,8 @@ import sys
 from bench.errors import EXIT_USAGE, BenchError
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
-COMMANDS = ["run", "simulate", "emulate", "a2l", "design", "flash", "report"]
+COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "seek",
+            "report", "simulate", "emulate", "a2l"]
 
 log = logging.getLogger("fineseek")
 

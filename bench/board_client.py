@@ -1,0 +1,424 @@
+"""What the bench does to a board, expressed in the board's memory map: identify it, read back
+the controller it runs, set the loop up, run a capture and upload it, load a working image.
+
+Everything goes through :class:`protocol.Master` by item name; the same code drives the
+embedded emulated board and a real board that serves the same map.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import zlib
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.errors import LinkError, UsageError
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], None]
+
+CHANNELS = ("vm", "uf", "vr", "inj")
+MODES = ("idle", "regulate", "seek", "inject", "openloop")
+
+
+@dataclass(frozen=True)
+class BoardIdentity:
+    """The board's identification block (converters, rates and the DSP format).
+
+    Attributes
+    ----------
+    board, firmware : str
+    vm_full_scale_m_s : float
+        v_m ADC range (+-), m/s.
+    uf_full_scale_v : float
+        u_f ADC and DAC range (+-), V.
+    loop_rate_hz : float
+    track_pitch_m : float
+    capture_words : int
+        Capture buffer size in int16 words.
+    dsp : protocol.dsp_format.DspFormat
+        The integer controller format.
+    adc_bits, dac_bits, delay_ticks, layout_version, image_version : int
+    """
+
+    board: str
+    firmware: str
+    adc_bits: int
+    dac_bits: int
+    delay_ticks: int
+    vm_full_scale_m_s: float
+    uf_full_scale_v: float
+    loop_rate_hz: float
+    track_pitch_m: float
+    capture_words: int
+    dsp: Any
+    layout_version: int
+    image_version: int
+
+    @property
+    def vm_lsb_m_s(self) -> float:
+        """One v_m ADC code, m/s."""
+        return self.vm_full_scale_m_s / 2 ** (self.adc_bits - 1)
+
+    @property
+    def uf_lsb_v(self) -> float:
+        """One u_f ADC code, V."""
+        return self.uf_full_scale_v / 2 ** (self.adc_bits - 1)
+
+    def design_format(self):
+        """The same board as :class:`design.fixedpoint.BoardFormat` (design/ may not import
+        protocol/, so the bench converts)."""
+        from design.fixedpoint import BoardFormat
+
+        d = self.dsp
+        return BoardFormat.from_dict({
+            "name": d.name, "adc_bits": self.adc_bits, "vm_full_scale_m_s":
+            self.vm_full_scale_m_s, "uf_full_scale_v": self.uf_full_scale_v, "dac_bits":
+            self.dac_bits, "signal_frac": d.signal_frac, "loop_rate_hz": self.loop_rate_hz,
+            "delay_ticks": self.delay_ticks, "coef_bits": d.coef_bits, "coef_frac": d.coef_frac,
+            "shift_min": d.shift_min, "shift_max": d.shift_max, "max_sections": d.max_sections,
+            "gain_frac": d.gain_frac, "acc_bits": d.acc_bits})
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["dsp"] = asdict(self.dsp)
+        return out
+
+
+@dataclass
+class BoardCapture:
+    """One capture uploaded from the board.
+
+    Attributes
+    ----------
+    codes : dict of str to ndarray of int16
+        Raw codes per channel (``vm``, ``uf``, ``vr``, ``inj``), exactly as uploaded.
+    lsb : dict of str to float
+        Scaling per channel: m/s per code (vm, vr, inj), V per code (uf).
+    units : dict of str to str
+    rate_hz : float
+        Sample rate after the board's decimation.
+    settings : dict
+        Mode, rpm, disk, decimation, delay, injection and seek set-up of the capture.
+    board_time_s : float
+        Board time of the first sample.
+    crc32 : int
+        CRC-32 of the uploaded buffer (verified against the board's BUILD_CHECKSUM).
+    """
+
+    codes: dict[str, np.ndarray]
+    lsb: dict[str, float]
+    units: dict[str, str]
+    rate_hz: float
+    settings: dict[str, Any]
+    board_time_s: float
+    crc32: int
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def start_s(self) -> float:
+        """Board time of the first sample, s (for recordings)."""
+        return self.board_time_s
+
+    @property
+    def mode(self) -> str:
+        return str(self.settings.get("mode", ""))
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return {**self.settings, "crc32": self.crc32, **self.extra}
+
+    def si(self, channel: str) -> np.ndarray:
+        """Channel in SI units (m/s or V)."""
+        return self.codes[channel].astype(float) * self.lsb[channel]
+
+    @property
+    def vm(self) -> np.ndarray:
+        return self.si("vm")
+
+    @property
+    def uf(self) -> np.ndarray:
+        return self.si("uf")
+
+    @property
+    def n_samples(self) -> int:
+        return int(next(iter(self.codes.values())).shape[0])
+
+
+@dataclass(frozen=True)
+class RunningController:
+    """The controller read back from the board."""
+
+    controller: Any          # protocol.dsp_format.FixedPointController
+    image: bytes
+    crc32: int               # the image's own CRC-32 field (what controller_crc reports)
+    source: str              # FACTORY, RAM, BANK_A, BANK_B
+    ecu_page: int
+    loop_rate_hz: float
+
+
+class BoardClient:
+    """High-level board operations over a connected :class:`protocol.Master`.
+
+    Parameters
+    ----------
+    master : protocol.Master
+        Connected, with the board's memory map.
+    capture_timeout_s : float
+        Extra wall time allowed for a capture beyond its board time.
+    """
+
+    def __init__(self, master, capture_timeout_s: float = 30.0) -> None:
+        self.master = master
+        self.capture_timeout_s = capture_timeout_s
+        self._identity: BoardIdentity | None = None
+
+    # -- identification --------------------------------------------------------------------
+    def identify(self) -> BoardIdentity:
+        """Read the identification block (cached for the session)."""
+        if self._identity is None:
+            from protocol.dsp_format import DspFormat
+
+            r = self.master.read
+            dsp = DspFormat(name=r("id_format_name"), coef_bits=r("id_coef_bits"),
+                            coef_frac=r("id_coef_frac"), shift_min=r("id_shift_min"),
+                            shift_max=r("id_shift_max"), max_sections=r("id_max_sections"),
+                            gain_frac=r("id_gain_frac"), signal_frac=r("id_signal_frac"),
+                            acc_bits=r("id_acc_bits"), dac_bits=r("id_dac_bits"))
+            self._identity = BoardIdentity(
+                board=r("id_board"), firmware=r("id_firmware"), adc_bits=r("id_adc_bits"),
+                dac_bits=r("id_dac_bits"), delay_ticks=r("id_delay_ticks"),
+                vm_full_scale_m_s=float(r("id_vm_full_scale")),
+                uf_full_scale_v=float(r("id_uf_full_scale")),
+                loop_rate_hz=float(r("id_loop_rate")),
+                track_pitch_m=float(r("id_track_pitch")),
+                capture_words=int(r("id_capture_words")), dsp=dsp,
+                layout_version=r("id_layout_version"), image_version=r("id_image_version"))
+            log.info("board %s, firmware %s, %s at %.0f Hz", self._identity.board,
+                     self._identity.firmware, dsp.name, self._identity.loop_rate_hz)
+        return self._identity
+
+    def status(self) -> dict[str, Any]:
+        """Status registers, with enumerations by name."""
+        from protocol.memory_map import ControllerSource, Status
+
+        names = ["capture_status", "capture_error", "controller_source", "boot_source",
+                 "capture_count", "controller_crc", "boot_count", "board_time"]
+        values = {n: self.master.read(n) for n in names}
+        values["controller_source"] = ControllerSource(values["controller_source"]).name
+        values["boot_source"] = ControllerSource(values["boot_source"]).name
+        values["capture_status"] = str(Status(values["capture_status"]))
+        values["active_bank"] = self.selected_bank()
+        return values
+
+    def selected_bank(self) -> str | None:
+        """The bank the boot record selects (``BANK_A``/``BANK_B``), None if it is erased."""
+        from protocol.memory_map import BOARD_MAP, BOOT_RECORD_SIZE, parse_boot_record
+
+        seg = BOARD_MAP.segment("BOOT")
+        rec = parse_boot_record(self.master.upload(seg.address, BOOT_RECORD_SIZE))
+        return None if rec is None else ("BANK_A" if rec[0] == 1 else "BANK_B")
+
+    # -- controller ------------------------------------------------------------------------
+    def read_image(self, page: int | None = None) -> bytes:
+        """Upload the coefficient image on calibration page ``page`` (default: the page the
+        loop runs), verified with BUILD_CHECKSUM."""
+        from protocol import CalPageMode, image
+        from protocol.memory_map import BOARD_MAP
+
+        m = self.master
+        fmt = self.identify().dsp
+        seg = BOARD_MAP.segment("CAL")
+        if page is None:
+            page = m.get_cal_page(CalPageMode.ECU, seg.cal_segment)
+        xcp_page = m.get_cal_page(CalPageMode.XCP, seg.cal_segment)
+        if xcp_page != page:
+            m.set_cal_page(CalPageMode.XCP, seg.cal_segment, page)
+        try:
+            return m.verified_upload(seg.address, image.image_size(fmt))
+        finally:
+            if xcp_page != page:
+                m.set_cal_page(CalPageMode.XCP, seg.cal_segment, xcp_page)
+
+    def running_controller(self) -> RunningController:
+        """Read the controller the loop runs back from the board and decode it (never
+        assumed): the ECU page's image, checked against the board's ``controller_crc``."""
+        from protocol import CalPageMode, XcpError, image
+        from protocol.memory_map import BOARD_MAP, ControllerSource
+
+        ident = self.identify()
+        seg = BOARD_MAP.segment("CAL")
+        page = self.master.get_cal_page(CalPageMode.ECU, seg.cal_segment)
+        data = self.read_image(page)
+        try:
+            img = image.unpack(data, expected_format=ident.dsp,
+                               expected_loop_rate_hz=ident.loop_rate_hz)
+        except XcpError as exc:
+            raise LinkError(f"the board's calibration page {page} holds no valid image: "
+                            f"{exc}") from None
+        crc = int(img.crc32)
+        running = int(self.master.read("controller_crc"))
+        if running != crc:
+            log.warning("page %d image CRC %08X differs from the running controller's %08X "
+                        "(loaded at the next capture)", page, crc, running)
+        source = ControllerSource(self.master.read("controller_source")).name
+        return RunningController(img.controller, data, crc, source, page,
+                                 float(img.loop_rate_hz))
+
+    def load_working_image(self, data: bytes, progress: Progress | None = None) -> None:
+        """Download an image to the RAM working page (page 0) and make the loop run it.
+
+        The download is verified end to end (BUILD_CHECKSUM against zlib's CRC-32); the loop
+        loads it at the next capture start.
+        """
+        from protocol import CalPageMode
+        from protocol.memory_map import BOARD_MAP
+
+        m = self.master
+        seg = BOARD_MAP.segment("CAL")
+        if m.get_cal_page(CalPageMode.XCP, seg.cal_segment) != 0:
+            m.set_cal_page(CalPageMode.XCP, seg.cal_segment, 0)
+        m.verified_download(seg.address, data, progress=progress)
+        m.set_cal_page(CalPageMode.ECU, seg.cal_segment, 0)
+        log.info("working page loaded (%d bytes, CRC-32 %08X)", len(data), zlib.crc32(data))
+
+    def restore_reference_page(self) -> None:
+        """Copy the booted reference image back onto the working page (undo a RAM trial)."""
+        from protocol import CalPageMode
+        from protocol.memory_map import BOARD_MAP
+
+        s = BOARD_MAP.segment("CAL").cal_segment
+        self.master.copy_cal_page(s, 1, s, 0)
+        self.master.set_cal_page(CalPageMode.ECU, s, 0)
+
+    # -- loop set-up -----------------------------------------------------------------------
+    @property
+    def gain_register(self) -> int:
+        return int(self.master.read("gain"))
+
+    def set_gain_register(self, value: int) -> None:
+        self.master.write("gain", int(value))
+
+    def set_idle(self) -> None:
+        """Safe mode: loop open, u_f = 0 (the next capture, and the board's parked state)."""
+        from protocol.memory_map import Mode
+
+        self.master.write("mode", int(Mode.IDLE))
+
+    # -- captures --------------------------------------------------------------------------
+    def capture(self, mode: str, samples: int, *, decimation: int = 1,
+                channels: tuple[str, ...] = ("vm", "uf"), delay_ticks: int = 0,
+                rpm: float | None = None, disk: int | None = None,
+                injection_hz: float | None = None, injection_m_s: float | None = None,
+                openloop_v: float | None = None, seek_tracks: int | None = None,
+                seek_peak_m_s: float | None = None,
+                progress: Progress | None = None) -> BoardCapture:
+        """Set the loop up, run one capture on the board and upload it.
+
+        Parameters
+        ----------
+        mode : {"idle", "regulate", "seek", "inject", "openloop"}
+        samples : int
+            Samples per channel (after decimation).
+        decimation : int
+            On-board decimation factor (CIC anti-alias filter on the board).
+        channels : tuple of str
+            Any of ``vm``, ``uf``, ``vr``, ``inj``.
+        delay_ticks : int
+            Loop ticks run before the first recorded sample (settling).
+        rpm, disk : optional
+            Spindle speed (rev/min) and disk select; unchanged when None.
+        injection_hz, injection_m_s : float, optional
+            Injection sine (inject mode), Hz and m/s.
+        openloop_v : float, optional
+            u_f sine amplitude in openloop mode, V.
+        seek_tracks, seek_peak_m_s : optional
+            Seek length and peak velocity (m/s; None or 0: the board's default).
+        progress : callable, optional
+            ``progress(done_bytes, total_bytes)`` during the upload.
+
+        Raises
+        ------
+        UsageError
+            Bad arguments (unknown mode or channel, buffer too small).
+        LinkError
+            The capture failed on the board or did not finish in time.
+        """
+        from protocol.memory_map import Channel, Control, Mode, Status
+
+        if mode not in MODES:
+            raise UsageError(f"unknown mode {mode!r}; one of {', '.join(MODES)}")
+        unknown = [c for c in channels if c not in CHANNELS]
+        if unknown or not channels:
+            raise UsageError(f"unknown capture channel(s) {unknown}; any of {CHANNELS}")
+        ident = self.identify()
+        if samples < 1 or samples * len(channels) > ident.capture_words:
+            raise UsageError(f"{samples} samples x {len(channels)} channels do not fit the "
+                             f"board's {ident.capture_words}-word capture buffer")
+        m = self.master
+        writes: dict[str, Any] = {"mode": int(Mode[mode.upper()])}
+        if rpm is not None:
+            writes["rpm"] = int(round(rpm))
+        if disk is not None:
+            writes["disk"] = int(disk)
+        if injection_hz is not None:
+            writes["injection_frequency"] = float(injection_hz)
+        if injection_m_s is not None:
+            writes["injection_amplitude"] = float(injection_m_s)
+        if openloop_v is not None:
+            writes["openloop_amplitude"] = float(openloop_v)
+        if seek_tracks is not None:
+            writes["seek_tracks"] = int(seek_tracks)
+        if seek_peak_m_s is not None:
+            writes["seek_peak_velocity"] = float(seek_peak_m_s)
+        mask = 0
+        for c in channels:
+            mask |= int(Channel[c.upper()])
+        writes.update(capture_channels=mask, capture_decimation=int(decimation),
+                      capture_samples=int(samples), capture_delay=int(delay_ticks))
+        for name, value in writes.items():
+            m.write(name, value)
+        count0 = int(m.read("capture_count"))
+        m.write("capture_control", int(Control.START))
+        board_s = (delay_ticks + samples * decimation) / ident.loop_rate_hz
+        deadline = time.monotonic() + board_s + self.capture_timeout_s
+        poll = min(0.05, max(0.002, board_s / 20))
+        while True:
+            st = Status(int(m.read("capture_status")))
+            if st & Status.ERROR:
+                from protocol.memory_map import CaptureError
+
+                err = CaptureError(int(m.read("capture_error"))).name
+                raise LinkError(f"capture failed on the board: {err}")
+            if st & Status.DONE and not st & Status.BUSY and \
+                    int(m.read("capture_count")) > count0:
+                break
+            if time.monotonic() > deadline:
+                limit = board_s + self.capture_timeout_s
+                raise LinkError(f"capture did not finish within {limit:.1f} s")
+            time.sleep(poll)
+        valid = int(m.read("capture_valid"))
+        if valid != samples:
+            raise LinkError(f"board recorded {valid} samples, {samples} were asked for")
+        rate = float(m.read("capture_rate"))
+        t0 = float(m.read("capture_time"))
+        from protocol.memory_map import BOARD_MAP
+
+        buf = BOARD_MAP.item("capture_buffer")
+        nbytes = 2 * samples * len(channels)
+        raw = m.verified_upload(buf.address, nbytes, progress=progress)
+        words = np.frombuffer(raw, dtype="<i2")
+        order = [c for c in CHANNELS if c in channels]
+        codes = {c: words[i * samples:(i + 1) * samples].copy() for i, c in enumerate(order)}
+        lsb = {c: ident.uf_lsb_v if c == "uf" else ident.vm_lsb_m_s for c in order}
+        units = {c: "V" if c == "uf" else "m/s" for c in order}
+        settings = {k: v for k, v in writes.items() if k != "capture_control"}
+        settings["mode"] = mode
+        settings["rpm"] = int(m.read("rpm"))
+        settings["disk"] = int(m.read("disk"))
+        return BoardCapture(codes, lsb, units, rate, settings, t0, zlib.crc32(raw))

@@ -1,0 +1,136 @@
+"""``fineseek run``: from an unknown board to a robust controller flashed and proven.
+
+Writes, in the run directory: ``session.mcap`` (every capture, the event log, the design and
+the coefficient image as attachments, board/firmware/scenario/software metadata),
+``disturbance.json``, ``design.json``, ``coefficients.img``, ``summary.json``,
+``events.json``, ``figures/*.png`` and ``report.html``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from bench.connection import add_link_arguments
+from bench.errors import UsageError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run", help="the whole job: measure, estimate, design, flash and prove the controller",
+        description="Identify the board, read its controller back, adjust the loop gain, "
+                    "capture and estimate the velocity disturbance on several disks at every "
+                    "speed, design the robust controller, trial it on the RAM page with a seek "
+                    "test, commit it to the inactive flash bank, reset, and prove it with a "
+                    "final seek test. Without --can/--serial the embedded emulated board runs.")
+    add_link_arguments(p)
+    p.add_argument("--config", metavar="FILE", type=Path,
+                   help="design configuration TOML (default: the paper's DVD 12X design)")
+    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+                   help="run directory (default: runs/run-YYYYmmdd-HHMMSS)")
+    p.add_argument("--ram-only", action="store_true",
+                   help="stop after the RAM trial: do not program flash")
+    p.add_argument("--weight-from-config", action="store_true",
+                   help="use the configuration's [weight] instead of fitting W to L_min")
+    p.set_defaults(func=run)
+
+
+def load_config(path: Path | None):
+    """The design configuration (UsageError with the key on a bad file)."""
+    from design.config import DesignConfig
+    from design.errors import ConfigError
+
+    try:
+        return DesignConfig.default() if path is None else DesignConfig.load(path)
+    except (ConfigError, OSError) as exc:
+        raise UsageError(f"configuration {path}: {exc}") from None
+
+
+def _print_summary(result, out: Path) -> None:
+    s = result.summary
+    lines = [f"fineseek run: {result.outcome.value}" + (f" ({result.error})" if result.error
+                                                         else "")]
+    ga = s.get("gain_adjustment")
+    if ga:
+        lines.append(f"  gain adjustment  K_c = {ga['k_c']:.4f} ({ga['iterations']} captures at "
+                     f"{ga['frequency_hz']:.1f} Hz)")
+    for rpm, d in (s.get("disturbance") or {}).items():
+        h = d["harmonics"]
+        lines.append(f"  disturbance      {rpm} rpm, {d['disks']} disks: "
+                     + ", ".join(f"{x['amplitude_mm_s']:.3f}" for x in h[:4]) + " mm/s (1x-4x)")
+    c = s.get("controller")
+    if c:
+        xo = c["crossover_hz"]
+        xo = xo[-1] if isinstance(xo, list) and xo else xo
+        lines.append(f"  controller       order {c['order']}, gamma {c['gamma']:.3f}, worst "
+                     f"||WS|| {c['robust_gamma_worst']:.3f}, crossover {xo:.0f} Hz")
+    f = s.get("flash")
+    if f:
+        lines.append(f"  flash            bank {'AB'[f['bank'] - 1] if f['bank'] else 'RAM'}, "
+                     f"CRC-32 {f['crc32']:08X}, verified {f['verified']}")
+    k = s.get("seek")
+    if k:
+        lines.append(f"  seek             {k['tracks']} tracks: residual "
+                     f"{k['residual_mm_s']:.3f} mm/s, max error {k['max_error_mm_s']:.3f} mm/s"
+                     f" -> {'pass' if k['pass'] else 'FAIL'}")
+    total = sum(s.get("durations_s", {}).values())
+    lines.append(f"  duration         {total:.1f} s;  report: {out / 'report.html'}")
+    print("\n".join(lines))
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench import progress
+    from bench.board_client import BoardClient
+    from bench.connection import open_link
+    from bench.plan import run_plan
+    from bench.recording import Recording, software_version
+    from bench.report import build_report
+    from bench.run_steps import STEPS, TEARDOWN
+    from bench.steps import Session
+
+    as_json = getattr(args, "json", False)
+    progress.set_enabled(not as_json)
+    cfg = load_config(args.config)
+    plan = run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s)
+    out = args.out or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    scenario_name = (str(args.scenario) if args.scenario else "default (DVD 12X)") \
+        if not (args.can or args.serial) else "hardware"
+    with open_link(args) as link:
+        out.mkdir(parents=True, exist_ok=True)
+        with Recording(out / "session.mcap") as rec:
+            rec.add_metadata("run", {"argv": sys.argv[1:], "software_version": software_version(),
+                                     "config": str(args.config or "default"),
+                                     "link": link.description})
+            if link.scenario is not None:
+                rec.add_metadata("scenario", {"toml": link.scenario.to_toml()})
+
+            def to_log(kind: str, message: str, data) -> None:
+                rec.add_log(f"[{kind}] {message}", time_s=time.time())
+
+            session = Session(
+                STEPS, teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
+                software_version=software_version(),
+                plugs={"board": BoardClient(link.master), "link": link, "config": cfg,
+                       "plan": plan, "recording": rec, "ram_only": args.ram_only,
+                       "weight_from_config": args.weight_from_config},
+                on_event=to_log)
+            result = session.run()
+            for name in ("design.json", "disturbance.json"):
+                if (out / name).is_file():
+                    rec.add_attachment(name, (out / name).read_bytes(), "application/json")
+    build_report(out)
+    if as_json:
+        print(json.dumps({"outcome": result.outcome.value, "exit_code": result.exit_code,
+                          "run_dir": str(out), "error": result.error,
+                          "summary": result.summary}, indent=2))
+    else:
+        _print_summary(result, out)
+    return result.exit_code

@@ -1,0 +1,68 @@
+"""Progress bars for the operator (tqdm on a terminal, nothing otherwise)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+ProgressFn = Callable[[int, int], None]
+
+_enabled = True
+
+
+def set_enabled(on: bool) -> None:
+    """Turn progress bars on or off for this process (``--json`` and non-terminals: off)."""
+    global _enabled
+    _enabled = bool(on)
+
+
+def enabled() -> bool:
+    return _enabled and sys.stderr.isatty()
+
+
+@contextmanager
+def bar(description: str, unit: str = "B") -> Iterator[ProgressFn | None]:
+    """A ``progress(done, total)`` callback drawing a bar on stderr, or None when disabled."""
+    if not enabled():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(desc=description, unit=unit, unit_scale=True, leave=False,
+              file=sys.stderr) as t:
+        def update(done: int, total: int) -> None:
+            if t.total != total:
+                t.total = total
+            t.update(done - t.n)
+
+        yield update
+
+
+@contextmanager
+def spinner(description: str) -> Iterator[None]:
+    """An indeterminate bar for work with no progress callback (the synthesis)."""
+    if not enabled():
+        yield
+        return
+    import threading
+    import time
+
+    from tqdm import tqdm
+
+    stop = threading.Event()
+    with tqdm(desc=description, bar_format="{desc} {elapsed}", leave=False,
+              file=sys.stderr) as t:
+        def tick() -> None:
+            while not stop.wait(0.2):
+                t.refresh()
+
+        th = threading.Thread(target=tick, daemon=True)
+        th.start()
+        start = time.monotonic()
+        try:
+            yield
+        finally:
+            stop.set()
+            th.join()
+            t.set_postfix_str(f"{time.monotonic() - start:.1f} s")

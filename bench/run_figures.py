@@ -1,0 +1,104 @@
+"""The figures of a run, drawn from what the steps left in ``ctx.state`` (bench.plots does the
+drawing). A figure whose data a step did not produce (the run stopped early) is skipped."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from bench import plots
+
+log = logging.getLogger(__name__)
+
+
+def _disturbance(ctx, out) -> None:
+    est = ctx.state.get("estimates")
+    if not est:
+        return
+    spectra = {rpm: (e.average.freq_hz, e.average.spectrum_m_s) for rpm, e in est.items()}
+    harmonics = {rpm: (e.average.frequency_hz, e.average.amplitude_m_s) for rpm, e in est.items()}
+    plots.plot_disturbance_spectra(out / "disturbance_spectra.png", spectra, harmonics,
+                                   disks={rpm: e.average.count for rpm, e in est.items()})
+
+
+def _reference(ctx, out) -> None:
+    ref = ctx.state.get("reference")
+    if ref is None:
+        return
+    ident = ctx.state["identity"]
+    plots.plot_reference_profile(out / "reference_profile.png", ref["time_s"], ref["vr_m_s"],
+                                 tracks=abs(ctx.plug("plan").seek.tracks),
+                                 track_pitch_m=ident.track_pitch_m)
+
+
+def _loop_plants(ctx):
+    cfg = ctx.plug("config")
+    plant = cfg.plant.scaled(ctx.state.get("k_c", 1.0))
+    members = [plant.nominal, *plant.vertices(), *plant.samples(16, seed=1)]
+    return [plant.tf(actuator=a, driver=True) for a in members]
+
+
+def _design(ctx, out) -> None:
+    result = ctx.state.get("design")
+    if result is None:
+        return
+    from design.lmin import minimum_loop_gain
+
+    est = ctx.state["estimates"][ctx.plug("plan").estimate.target_rpm]
+    ref = ctx.state["reference"]
+    cfg = ctx.plug("config")
+    req = minimum_loop_gain(est.average.frequency_hz, est.average.amplitude_max_m_s,
+                            cfg.v_emx_m_s, ref["amplitude_m_s"])
+    f = np.logspace(0, np.log10(2e4), 600)
+    w = result.weight(2j * np.pi * f)
+    controller = result.synthesis.controller
+    loops = plots.loop_responses(controller, _loop_plants(ctx), f)
+    rot = sorted(rpm / 60.0 for rpm in ctx.state["estimates"])
+    plots.plot_lmin_weight(out / "lmin_weight.png", req.freq_hz, req.l_min,
+                           result.weight(2j * np.pi * req.freq_hz), rotation_hz=rot)
+    plots.plot_loop_bode(out / "loop_bode.png", f, loops, weight=w)
+
+
+def _adjust(ctx, out) -> None:
+    adj = ctx.state.get("adjust")
+    if adj is None:
+        return
+    h = adj.result.history
+    plots.plot_gain_adjustment(out / "gain_adjustment.png", [s.phase_error_deg for s in h],
+                               [s.gain for s in h], tolerance_deg=ctx.plug("plan").adjust
+                               .tolerance_deg, frequency_hz=adj.result.freq_hz)
+
+
+def _seek(ctx, out) -> None:
+    score = ctx.state.get("final_seek")
+    trials = ctx.state.get("seek_trial") or []
+    score = score or (trials[-1] if trials else None)
+    if score is None:
+        return
+    plan = ctx.plug("plan").seek
+    end = score.profile_end_s
+    plots.plot_seek(out / "seek.png", score.time_s, score.velocity_m_s, score.reference_m_s,
+                    tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
+                    error_m_s=score.error_m_s,
+                    window_s=(end, float(score.time_s[-1])))
+    paper = ctx.state.get("paper_seek")
+    if paper is not None and len(paper.time_s) == len(score.time_s):
+        plots.plot_seek_comparison(
+            out / "seek_comparison.png", score.time_s,
+            {"designed controller": score.error_m_s, "paper's controller (16)": paper.error_m_s},
+            tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
+            window_s=(end, float(score.time_s[-1])))
+
+
+FIGURES = (_adjust, _disturbance, _reference, _design, _seek)
+
+
+def draw_all(ctx) -> None:
+    """Draw every figure the run has data for into ``ctx.figures_dir``."""
+    out = ctx.figures_dir
+    for draw in FIGURES:
+        try:
+            draw(ctx, out)
+        except plots.PlotError as exc:
+            ctx.event("warning", f"figure {draw.__name__.strip('_')} not drawn: {exc}")

@@ -1,0 +1,378 @@
+"""`fineseek run`: the whole data flow of shared/design.md as bench steps.
+
+identify -> read the board's controller -> loop gain adjustment -> disturbance captures on
+several disks at every speed -> estimation -> reference profile -> L_min, weight fit, robust
+synthesis, verification, discretization and fixed point -> the paper's controller (16) on the
+same disk for comparison -> interlocks, RAM trial with a seek test, inactive flash bank, CRC
+verify, bank switch, reset, re-verify, health check -> final seek test; teardown: safe mode,
+figures, the session recording, the report.
+
+Each step records its summary section (docs/summary.md) and declared measurements; a failed
+check stops the run before anything irreversible (nothing is flashed after a failed RAM trial).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import progress
+from bench import workflow as wf
+from bench.errors import CheckFailed
+from bench.steps import Measurement, RunContext, step
+
+log = logging.getLogger(__name__)
+
+MM = 1e3
+
+#: The paper's controller, eq. (16), V per m/s (u_f = C (v_r - v_m)).
+PAPER_CONTROLLER = ([1.9e5, 6.7e9, 2.3e13, 1.1e16], [1.0, 1.5e5, 3.3e9, 1.6e13, 5.6e15])
+
+
+def _board(ctx: RunContext):
+    return ctx.plug("board")
+
+
+def _cfg(ctx: RunContext):
+    return ctx.plug("config")
+
+
+def _plan(ctx: RunContext):
+    return ctx.plug("plan")
+
+
+def _rec(ctx: RunContext):
+    return ctx.plug("recording")
+
+
+# ----------------------------------------------------------------------------------------------
+@step("identify")
+def identify(ctx: RunContext) -> None:
+    """XCP CONNECT done; read the identification block (converters, rates, DSP format)."""
+    board = _board(ctx)
+    ident = board.identify()
+    ctx.set_board(ident.board, ident.firmware)
+    ctx.state["identity"] = ident
+    ctx.state["format"] = ident.design_format()
+    link = ctx.plug("link")
+    ctx.event("board", f"{ident.board} firmware {ident.firmware} on {link.description}: "
+              f"{ident.adc_bits}-bit ADCs, loop {ident.loop_rate_hz:.0f} Hz, {ident.dsp.name}",
+              ident.to_dict())
+    rec = _rec(ctx)
+    if rec is not None:
+        rec.add_metadata("board", {"link": link.description, **ident.to_dict()})
+
+
+@step("read_controller")
+def read_controller(ctx: RunContext) -> None:
+    """Read the controller the board runs back and decode it (never assumed)."""
+    board = _board(ctx)
+    running = board.running_controller()
+    ctx.state["board_controller"] = running
+    ctx.event("calibration", f"board runs a {running.controller.n_sections}-section controller "
+              f"from {running.source} (image CRC-32 {running.crc32:08X})",
+              {"source": running.source, "crc32": running.crc32,
+               "sections": running.controller.sections.tolist(),
+               "shifts": running.controller.shifts.tolist(), "gain": running.controller.gain})
+
+
+@step("gain_adjustment", measurements=[
+    Measurement("gain_adjustment.converged", validator=lambda v: v is True,
+                doc="phase matched the nominal loop within the tolerance"),
+    Measurement("gain_adjustment.k_c", "1", low=0.25, high=4.0,
+                doc="compensated actuator gain K_c = 1/K_delta (plausible range)"),
+])
+def gain_adjustment(ctx: RunContext) -> None:
+    """Loop gain adjustment by sinusoidal injection (paper eq. 5): K_c = 1/K_delta."""
+    plan = _plan(ctx)
+    out = wf.run_gain_adjustment(_board(ctx), _cfg(ctx), plan.adjust,
+                                 rpm=plan.estimate.target_rpm)
+    r = out.result
+    for i, cap in enumerate(out.captures):
+        wf.record_capture(_rec(ctx), cap, f"gain_adjustment_{i + 1}")
+    ctx.state["adjust"] = out
+    ctx.state["k_c"] = r.k_c
+    ctx.record_section("gain_adjustment", {
+        "k_c": r.k_c, "k_delta": r.k_delta, "iterations": len(r.history),
+        "frequency_hz": r.freq_hz, "converged": r.converged,
+        "nominal_phase_deg": r.nominal_phase_deg,
+        "history": [{"gain": s.gain, "phase_error_deg": s.phase_error_deg,
+                     "magnitude": abs(s.response)} for s in r.history]})
+    ctx.event("calibration", f"K_c = {r.k_c:.4f} after {len(r.history)} injection captures at "
+              f"{r.freq_hz:.1f} Hz", {"k_c": r.k_c})
+    ctx.measure("gain_adjustment.converged", bool(r.converged))
+    ctx.measure("gain_adjustment.k_c", r.k_c)
+
+
+@step("disturbance_captures")
+def disturbance_captures(ctx: RunContext) -> None:
+    """Regulate-mode captures of v_m and u_f on several disks at every speed."""
+    ctx.state["captures"] = wf.disturbance_captures(_board(ctx), _plan(ctx).estimate, _rec(ctx))
+
+
+@step("estimate", measurements=[
+    Measurement("disturbance.fundamental_mm_s", "mm/s", low=0.0,
+                doc="estimated fundamental at the design speed (disk average)"),
+])
+def estimate(ctx: RunContext) -> None:
+    """Velocity disturbance estimate (paper eq. 4), DC bias removed, averaged over disks."""
+    plan = _plan(ctx).estimate
+    ident = ctx.state["identity"]
+    speeds = wf.estimate_speeds(ctx.state["captures"], _cfg(ctx), ctx.state["k_c"], plan,
+                                ident.loop_rate_hz)
+    ctx.state["estimates"] = speeds
+    ctx.record_section("disturbance", {f"{rpm:g}": e.section() for rpm, e in speeds.items()})
+    target = speeds[plan.target_rpm] if plan.target_rpm in speeds else None
+    if target is None:
+        raise CheckFailed(f"[estimation] design_rpm {plan.target_rpm:g} is not among the "
+                          "measured speeds")
+    ctx.write_json("disturbance.json", disturbance_json(speeds, plan.target_rpm,
+                                                        ctx.state["k_c"]))
+    ctx.measure("disturbance.fundamental_mm_s", float(target.average.amplitude_m_s[0] * MM))
+
+
+def disturbance_json(speeds: dict, design_rpm: float, k_c: float,
+                     reference_m_s: list[float] | None = None) -> dict[str, Any]:
+    """The disturbance file ``fineseek design --disturbance`` reads (docs/run.md): the
+    harmonics L_min is built on (the envelope over the disks at the design speed), K_c, and
+    every speed's averages."""
+    d = speeds[design_rpm].average
+    out = {"k_c": k_c, "design_rpm": design_rpm,
+           "frequency_hz": [float(f) for f in d.frequency_hz],
+           "amplitude_m_s": [float(a) for a in d.amplitude_max_m_s],
+           "speeds": {f"{rpm:g}": e.section() for rpm, e in speeds.items()}}
+    if reference_m_s is not None:
+        out["reference_m_s"] = [float(v) for v in reference_m_s]
+    return out
+
+
+@step("reference")
+def reference(ctx: RunContext) -> None:
+    """Capture the board's seek reference profile (paper Fig. 9) for L_min."""
+    from design.lmin import reference_amplitude
+
+    board = _board(ctx)
+    plan = _plan(ctx)
+    ident = ctx.state["identity"]
+    rpm = plan.estimate.target_rpm
+    seek = plan.seek
+    rot = rpm / 60.0
+    peak = seek.peak_velocity_m_s or float(board.master.read("seek_peak_velocity")) or 0.06
+    profile_s = 2 * abs(seek.tracks) * ident.track_pitch_m / peak
+    samples = int(math.ceil(profile_s * ident.loop_rate_hz)) + 8
+    cap = board.capture("seek", samples, channels=("vm", "vr"), seek_tracks=seek.tracks,
+                        seek_peak_m_s=seek.peak_velocity_m_s or 0.0, rpm=rpm)
+    wf.record_capture(_rec(ctx), cap, "reference")
+    vr = cap.si("vr")
+    est = ctx.state["estimates"][rpm]
+    window_s = len(est.estimates[0].vd_hat_m_s) / est.estimates[0].rate_hz
+    freqs = est.average.frequency_hz
+    amp = reference_amplitude(vr, cap.rate_hz, freqs, max(window_s, len(vr) / cap.rate_hz))
+    ctx.state["reference"] = {"time_s": np.arange(len(vr)) / cap.rate_hz, "vr_m_s": vr,
+                              "amplitude_m_s": amp, "rotation_hz": rot}
+    ctx.event("calibration", f"reference profile: {seek.tracks} tracks, "
+              f"{np.sum(vr) / cap.rate_hz * 1e6:.2f} um, peak {vr.max() * MM:.1f} mm/s",
+              {"samples": len(vr)})
+    data = disturbance_json(ctx.state["estimates"], rpm, ctx.state["k_c"], amp.tolist())
+    ctx.write_json("disturbance.json", data)
+
+
+@step("design", measurements=[
+    Measurement("controller.robust_gamma_worst", "1", high=1.0,
+                doc="worst ||W S||inf over the vertices and samples of the uncertainty box"),
+    Measurement("discrete.quantized_change", "1", low=-0.01, high=0.01,
+                doc="relative change of ||W S||inf from the float to the quantized controller"),
+])
+def design(ctx: RunContext) -> None:
+    """L_min (eq. 7), weight fit, robust synthesis (eq. 13), verification, fixed point."""
+    from design.pipeline import run_design, weight_from_disturbance
+
+    cfg = _cfg(ctx)
+    est = ctx.state["estimates"][_plan(ctx).estimate.target_rpm]
+    ref = ctx.state["reference"]
+    if ctx.plug("weight_from_config"):
+        weight = cfg.weight_tf()
+        if weight is None:
+            raise CheckFailed("--weight-from-config: the configuration has no [weight]")
+    else:
+        weight = weight_from_disturbance(cfg, est.average.frequency_hz,
+                                         est.average.amplitude_max_m_s, ref["amplitude_m_s"])
+    with progress.spinner("robust synthesis"):
+        result = run_design(cfg, weight=weight, k_c=ctx.state["k_c"],
+                            fmt=ctx.state["format"])
+    ctx.state["design"] = result
+    data = result.to_dict()
+    ctx.write_json("design.json", data)
+    c = data["controller"]
+    ctx.record_section("weight", data["weight"])
+    ctx.record_section("controller", {k: c[k] for k in (
+        "num", "den", "order", "gamma", "lambda", "robust_gamma_worst", "crossover_hz",
+        "phase_margin_deg", "gain_margin_db", "peak_controller_gain")})
+    from bench.summary import discrete_section
+
+    q = data["discrete"]
+    ctx.record_section("discrete", {**discrete_section(
+        q["rate_hz"], q["format"]["name"], q["sections"], q["shifts"], q["gain"]),
+        "prewarp_hz": q["prewarp_hz"], "method": q["method"],
+        "margin_bits": data["quantized_check"]["margin_bits"]})
+    ctx.measure("controller.robust_gamma_worst", c["robust_gamma_worst"])
+    ctx.measure("discrete.quantized_change", data["quantized_check"]["relative_change"])
+
+
+def _image_of(ctx: RunContext, quantized) -> bytes:
+    from protocol import image
+
+    ident = ctx.state["identity"]
+    return image.pack(wf.to_board_controller(quantized, ident.dsp), ident.loop_rate_hz)
+
+
+@step("paper_controller")
+def paper_controller(ctx: RunContext) -> None:
+    """The paper's controller (16) on the same board and disk, for comparison (RAM only)."""
+    import control
+
+    from design.discretize import tustin
+    from design.fixedpoint import realize
+
+    fmt = ctx.state["format"]
+    c16 = control.tf(*PAPER_CONTROLLER)
+    d = tustin(c16, fmt.loop_rate_hz, prewarp_hz=350.0)
+    real = realize(d.zeros, d.poles, d.gain, fmt)
+    data = _image_of(ctx, real.controller)
+    board = _board(ctx)
+    plan = _plan(ctx)
+    board.load_working_image(data)
+    try:
+        score, _ = wf.seek_test(board, plan.seek, rpm=plan.estimate.target_rpm,
+                                bias_m_s=_bias(ctx), rec=_rec(ctx), name="seek_paper16")
+    finally:
+        board.restore_reference_page()
+    ctx.state["paper_seek"] = score
+    ctx.event("calibration", f"paper's controller (16): residual {score.residual_m_s * MM:.3f} "
+              f"mm/s, track-following error {score.max_error_m_s * MM:.3f} mm/s",
+              score.section())
+
+
+def _bias(ctx: RunContext) -> float:
+    est = ctx.state["estimates"][_plan(ctx).estimate.target_rpm]
+    return float(np.mean([e.bias_m_s for e in est.estimates]))
+
+
+def _seek_verdict(ctx: RunContext, name: str):
+    """The seek test handed to the flash procedure (RAM trial and health check)."""
+    from bench.flashing import SeekVerdict
+
+    def run(_master) -> SeekVerdict:
+        plan = _plan(ctx)
+        score, _ = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
+                                bias_m_s=_bias(ctx), rec=_rec(ctx),
+                                name=f"{name}_{len(ctx.state.setdefault(name, [])) + 1}")
+        ctx.state[name].append(score)
+        return SeekVerdict(score.passed, f"residual {score.residual_m_s * MM:.3f} mm/s, "
+                           f"max error {score.max_error_m_s * MM:.3f} mm/s",
+                           score.section())
+
+    return run
+
+
+@step("flash", measurements=[
+    Measurement("flash.verified", validator=lambda v: v is True,
+                doc="board and host CRC-32 agree after the bank switch and reset"),
+])
+def flash(ctx: RunContext) -> None:
+    """Interlocks, RAM trial with a seek test, inactive bank, CRC verify, switch, reset."""
+    from bench.flashing import flash as flash_image
+    from bench.interlocks import SeekSpec
+
+    result = ctx.state["design"]
+    data = _image_of(ctx, result.realization.controller)
+    write_bytes(ctx.path("coefficients.img"), data)
+    rec = _rec(ctx)
+    if rec is not None:
+        rec.add_attachment("coefficients.img", data)
+    cfg = _cfg(ctx)
+    plan = _plan(ctx)
+    ident = ctx.state["identity"]
+    peak = plan.seek.peak_velocity_m_s or float(_board(ctx).master.read("seek_peak_velocity"))
+    spec = SeekSpec(tracks=plan.seek.tracks, track_pitch_m=ident.track_pitch_m,
+                    peak_velocity_m_s=peak or 0.06,
+                    current_limit_a=cfg.implementation.current_limit_a)
+    link = ctx.plug("link")
+    out = flash_image(link.master, data, _seek_verdict(ctx, "seek_trial"),
+                      ram_only=bool(ctx.plug("ram_only")),
+                      plant=cfg.plant.scaled(ctx.state["k_c"]), seek=spec,
+                      on_event=lambda kind, msg, d: ctx.event(kind, msg, d),
+                      reconnect=link.reconnect)
+    ctx.state["flash"] = out
+    ctx.record_section("flash", {**out.summary(), "steps": list(out.steps),
+                                 "resumed": out.resumed, "reverted": out.reverted})
+    ctx.measure("flash.verified", bool(out.verified))
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    """Write a binary file atomically (temp file, fsync, rename)."""
+    import os
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@step("final_seek", measurements=[
+    Measurement("seek.residual_mm_s", "mm/s", low=0.0,
+                doc="remaining velocity at the target track (<= the tolerance)"),
+    Measurement("seek.max_error_mm_s", "mm/s", low=0.0,
+                doc="largest track-following velocity error after arrival (<= v_emx)"),
+])
+def final_seek(ctx: RunContext) -> None:
+    """Seek test on the controller the board booted from flash (paper Fig. 11)."""
+    plan = _plan(ctx)
+    score, cap = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
+                              bias_m_s=_bias(ctx), rec=_rec(ctx), name="seek_final")
+    ctx.state["final_seek"] = score
+    ctx.record_section("seek", score.section())
+    ctx.measure("seek.residual_mm_s", score.residual_m_s * MM)
+    ctx.measure("seek.max_error_mm_s", score.max_error_m_s * MM)
+    if not score.passed:
+        raise CheckFailed(f"seek out of tolerance: residual {score.residual_m_s * MM:.3f} mm/s "
+                          f"(limit {plan.seek.tolerance_m_s * MM:.3f}), track-following error "
+                          f"{score.max_error_m_s * MM:.3f} mm/s "
+                          f"(limit {plan.seek.design_limit_m_s * MM:.3f})")
+
+
+# -- teardown ------------------------------------------------------------------------------------
+@step("safe_mode")
+def safe_mode(ctx: RunContext) -> None:
+    """Leave the board parked: loop open (idle) for whatever runs next."""
+    try:
+        _board(ctx).set_idle()
+        ctx.event("calibration", "board left in idle mode (loop open)")
+    except Exception as exc:  # the link may be what failed; the other teardown steps go on
+        ctx.event("warning", f"could not set the board idle: {exc}")
+
+
+@step("figures")
+def figures(ctx: RunContext) -> None:
+    """The report's figures (paper Figs. 7-11, Bode with the uncertainty band, ...)."""
+    from bench import run_figures
+
+    run_figures.draw_all(ctx)
+
+
+#: The run's steps, in order (shared/design.md, "Data flow of one fineseek run").
+STEPS = (identify, read_controller, gain_adjustment, disturbance_captures, estimate, reference,
+         design, paper_controller, flash, final_seek)
+#: Always run, whatever happened.
+TEARDOWN = (safe_mode, figures)

@@ -1,0 +1,214 @@
+"""The steps of a bench run (shared/design.md, "Data flow of one fineseek run") and the helpers
+that the single-step commands reuse.
+
+Each step is a function of a :class:`bench.steps.RunContext`. Plugs: ``"board"`` (a
+:class:`bench.board_client.BoardClient`), ``"link"`` (the :class:`bench.connection.Link`),
+``"config"`` (a :class:`design.config.DesignConfig`), ``"plan"`` (a
+:class:`bench.plan.RunPlan`) and ``"recording"`` (a :class:`bench.recording.Recording` or
+None). Results pass between steps in ``ctx.state``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bench import progress
+from bench.board_client import BoardCapture, BoardClient
+from bench.plan import AdjustPlan, EstimatePlan
+from bench.seek_test import SeekPlan, SeekScore, score_seek, seek_samples
+
+log = logging.getLogger(__name__)
+
+MM = 1e3
+
+
+# ----------------------------------------------------------------------------------------------
+# helpers shared with the single-step commands
+
+
+def nominal_plant_tf(cfg, k_c: float = 1.0):
+    """``K_v P_fn`` with the driver pole (V -> m/s), the nominal gain scaled by ``k_c``."""
+    plant = cfg.plant.scaled(k_c) if k_c != 1.0 else cfg.plant
+    return plant.tf(driver=True)
+
+
+def to_design_controller(fixed, fmt):
+    """A protocol FixedPointController as a design QuantizedController (same integers)."""
+    from design.fixedpoint import QuantizedController
+
+    return QuantizedController(np.asarray(fixed.sections), np.asarray(fixed.shifts),
+                               int(fixed.gain), fmt)
+
+
+def to_board_controller(quantized, dsp):
+    """A design QuantizedController as a protocol FixedPointController (same integers)."""
+    from protocol.dsp_format import FixedPointController
+
+    return FixedPointController(np.asarray(quantized.sections), np.asarray(quantized.shifts),
+                                int(quantized.gain), dsp)
+
+
+def record_capture(rec, cap: BoardCapture, name: str) -> None:
+    """Add a board capture to the session recording (if there is one)."""
+    if rec is not None:
+        rec.add_capture(cap, name=name)
+
+
+@dataclass
+class AdjustOutcome:
+    result: Any              # design.gain_adjust.GainAdjustResult
+    plan: Any                # design.gain_adjust.InjectionPlan
+    gain_register: int       # the register before the adjustment (restored after)
+    captures: list[BoardCapture]
+
+
+def run_gain_adjustment(board: BoardClient, cfg, plan: AdjustPlan,
+                        rpm: float | None = None) -> AdjustOutcome:
+    """Loop gain adjustment on the board (paper eq. 5): inject at f0, demodulate, iterate the
+    controller gain until the phase matches the nominal loop with the board's own controller.
+
+    The gain register is restored afterwards: K_c is a measurement, not a setting.
+    """
+    from design.gain_adjust import (
+        GainAdjustment,
+        adjust_gain,
+        choose_injection,
+        measure_response,
+    )
+    from design.loop import DiscreteLoop
+
+    ident = board.identify()
+    fmt = ident.design_format()
+    running = board.running_controller()
+    nominal = DiscreteLoop(nominal_plant_tf(cfg), to_design_controller(running.controller, fmt),
+                           fmt)
+    if rpm is not None:
+        board.master.write("rpm", int(round(rpm)))
+    rotation_hz = float(board.master.read("rpm")) / 60.0
+    inj = choose_injection(nominal, rotation_hz, amplitude_m_s=plan.amplitude_mm_s * 1e-3,
+                           min_window_s=plan.min_window_s)
+    dec = plan.decimation
+    samples = int(round(inj.window_ticks / dec))
+    g0 = board.gain_register
+    captures: list[BoardCapture] = []
+
+    def measure(k: float) -> complex:
+        board.set_gain_register(round(g0 * k))
+        with progress.bar(f"gain adjustment K={k:.4f}") as bar:
+            cap = board.capture("inject", samples, decimation=dec, channels=("vm", "inj"),
+                                delay_ticks=inj.settle_ticks, injection_hz=inj.freq_hz,
+                                injection_m_s=inj.amplitude_m_s, progress=bar)
+        cap.extra["gain_factor"] = k
+        captures.append(cap)
+        return measure_response(cap.si("vm"), cap.si("inj"), cap.rate_hz, inj.freq_hz,
+                                rotation_hz)
+
+    try:
+        result = adjust_gain(measure, GainAdjustment.from_loop(nominal, inj.freq_hz,
+                                                               plan.tolerance_deg),
+                             max_iterations=plan.max_iterations)
+    finally:
+        board.set_gain_register(g0)
+    return AdjustOutcome(result, inj, g0, captures)
+
+
+def disturbance_captures(board: BoardClient, plan: EstimatePlan,
+                         rec=None) -> dict[float, list[BoardCapture]]:
+    """Regulate-mode captures of v_m and u_f on every disk at every speed."""
+    out: dict[float, list[BoardCapture]] = {}
+    rate = board.identify().loop_rate_hz
+    samples = int(round(plan.seconds * rate / plan.decimation))
+    for rpm in plan.speeds_rpm:
+        caps = []
+        for disk in range(plan.disks):
+            with progress.bar(f"capture {rpm:g} rpm disk {disk}") as bar:
+                cap = board.capture("regulate", samples, decimation=plan.decimation,
+                                    channels=("vm", "uf"), delay_ticks=int(plan.settle_s * rate),
+                                    rpm=rpm, disk=disk, progress=bar)
+            record_capture(rec, cap, f"disturbance_{rpm:g}rpm_disk{disk}")
+            caps.append(cap)
+        out[float(rpm)] = caps
+    return out
+
+
+@dataclass
+class SpeedEstimate:
+    rpm: float
+    estimates: list            # design.estimation.DisturbanceEstimate per disk
+    average: Any               # design.estimation.DisturbanceAverage
+
+    def section(self) -> dict[str, Any]:
+        a = self.average
+        return {"harmonics": [{"frequency_hz": float(f), "amplitude_mm_s": float(v * MM)}
+                              for f, v in zip(a.frequency_hz, a.amplitude_m_s, strict=True)],
+                "disks": int(a.count),
+                "spread": [float(s) for s in a.spread] if a.count > 1 else [],
+                "max_mm_s": [float(v * MM) for v in a.amplitude_max_m_s],
+                "bias_mm_s": float(np.mean([e.bias_m_s for e in self.estimates]) * MM)}
+
+
+def estimate_speeds(captures: dict[float, list], cfg, k_c: float, plan: EstimatePlan,
+                    loop_rate_hz: float) -> dict[float, SpeedEstimate]:
+    """Eq. (4) on every capture, averaged over the disks at each speed."""
+    from design.estimation import average_estimates, estimate_disturbance
+
+    plant = nominal_plant_tf(cfg)
+    out = {}
+    for rpm, caps in captures.items():
+        ests = [estimate_disturbance(c.si("vm"), c.si("uf"), c.rate_hz, plant, rpm / 60.0,
+                                     k_c=k_c, n_harmonics=plan.harmonics,
+                                     loop_rate_hz=loop_rate_hz) for c in caps]
+        out[rpm] = SpeedEstimate(rpm, ests, average_estimates(ests))
+    return out
+
+
+def _cic_group_delay_s(decimation: int, loop_rate_hz: float) -> float:
+    """Group delay of the board's third-order CIC decimator (docs/board.md), s."""
+    return 3 * (decimation - 1) / 2 / loop_rate_hz
+
+
+def channel_bias(board: BoardClient, rotations: int = 4, decimation: int = 25,
+                 rpm: float | None = None) -> float:
+    """DC bias of the measured velocity channel, m/s: the mean of v_m over whole rotations
+    in regulate mode (a velocity loop cannot reject DC, S(0) = 1, so it is what the channel
+    adds; the paper removes it)."""
+    ident = board.identify()
+    if rpm is not None:
+        board.master.write("rpm", int(round(rpm)))
+    rotation_hz = float(board.master.read("rpm")) / 60.0
+    samples = int(round(rotations * ident.loop_rate_hz / rotation_hz / decimation))
+    cap = board.capture("regulate", samples, decimation=decimation, channels=("vm",),
+                        delay_ticks=int(0.01 * ident.loop_rate_hz))
+    return float(np.mean(cap.si("vm")))
+
+
+def seek_test(board: BoardClient, plan: SeekPlan, rpm: float | None = None,
+              bias_m_s: float | None = None, rec=None,
+              name: str = "seek") -> tuple[SeekScore, BoardCapture]:
+    """Run a seek of ``plan.tracks`` tracks on the board and score it (bench.seek_test).
+
+    ``bias_m_s`` is the measured channel's DC bias; None measures it first with a short
+    regulate capture.
+    """
+    ident = board.identify()
+    if rpm is not None:
+        board.master.write("rpm", int(round(rpm)))
+    rotation_hz = float(board.master.read("rpm")) / 60.0
+    if bias_m_s is None:
+        bias_m_s = channel_bias(board)
+    peak = plan.peak_velocity_m_s or float(board.master.read("seek_peak_velocity")) or 0.06
+    samples = seek_samples(plan, ident.loop_rate_hz, rotation_hz, ident.track_pitch_m, peak)
+    with progress.bar(f"seek {plan.tracks} tracks") as bar:
+        cap = board.capture("seek", samples, decimation=plan.decimation,
+                            channels=("vm", "uf", "vr"),
+                            delay_ticks=int(0.01 * ident.loop_rate_hz),
+                            seek_tracks=plan.tracks,
+                            seek_peak_m_s=plan.peak_velocity_m_s or 0.0, progress=bar)
+    record_capture(rec, cap, name)
+    score = score_seek(cap.si("vm"), cap.si("vr"), cap.rate_hz, rotation_hz, plan, bias_m_s,
+                       _cic_group_delay_s(plan.decimation, ident.loop_rate_hz))
+    return score, cap
