@@ -73,6 +73,7 @@ class Drive:
                 f"format dac_bits {self.fmt.dac_bits} differs from the scenario's "
                 f"[dsp] dac_bits {scenario.dsp.dac_bits}")
         self._plant = zoh_matrices(scenario)
+        self._plant_seek = zoh_matrices(scenario, sled=True)
         self._x = np.zeros(3)
         self._theta = 0.0
         self._ticks = 0
@@ -105,6 +106,7 @@ class Drive:
             raise EmulatorError("a running drive cannot change [dsp] dac_bits")
         self._scenario = scenario
         self._plant = zoh_matrices(scenario)
+        self._plant_seek = zoh_matrices(scenario, sled=True)
         if self._pipe.size != scenario.dsp.delay_ticks + 1:
             self._pipe = np.zeros(scenario.dsp.delay_ticks + 1, dtype=np.int64)
             self._pipe_pos[:] = 0
@@ -297,7 +299,7 @@ class Drive:
         mode_code = (kernel.MODE_CLOSED if mode in _CLOSED else
                      kernel.MODE_OPENLOOP if mode == "openloop" else kernel.MODE_IDLE)
         h = self._harmonics
-        p = self._plant
+        p = self._plant_seek if mode == "seek" else self._plant
         c = self._controller
         theta0 = self._theta
         n_table = self._table.size - 1

@@ -9,6 +9,20 @@ and the actuator in controllable form,
     v_f     = k w                        (m/s);   the displacement is x_f = k q (m)
 
 so that ``v_f / i = k s / (s^2 + alpha s + beta)``, eq. (1).
+
+**Lens-shift compensation during a seek.** In a drive the coarse (sled) motor follows the fine
+actuator during a fine seek so that the lens does not stay shifted against its spring (the
+paper's Fig. 2: the stepping motor "compensates the lens shift of the fine actuator"; Fig. 3
+then leaves it out of the velocity loop). It is modelled as a sled position ``q_c`` following
+the lens with a first-order lag ``tau`` (``[seek] sled_time_constant_ms``); spring and damper act
+on the lens shift ``q_r = q - q_c`` relative to the sled, the beam velocity stays the lens'
+absolute velocity ``k w``:
+
+    dq_r/dt = w - q_r / tau
+    dw/dt   = i - alpha (w - q_r / tau) - beta q_r
+
+In that model the state ``q`` of the kernel is the lens shift ``q_r``; outside seeks the sled
+stands still and the equations above reduce to eq. (1) around the sled's position.
 """
 
 from __future__ import annotations
@@ -50,13 +64,20 @@ class PlantMatrices:
     current_limit_a: float
 
 
-def continuous_state_space(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, B, C)`` of driver + actuator from DAC voltage (V) to v_f (m/s), without the clip."""
+def continuous_state_space(scenario: Scenario, sled: bool = False
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, B, C)`` of driver + actuator from DAC voltage (V) to v_f (m/s), without the clip;
+    ``sled=True``: with the seek's lens-shift compensation (module docstring)."""
     a, d = scenario.actuator, scenario.driver
     wc = 2.0 * np.pi * d.cutoff_hz
     A = np.array([[-wc, 0.0, 0.0],
                   [0.0, 0.0, 1.0],
                   [1.0, -a.beta, -a.alpha]])
+    tau_ms = scenario.seek.sled_time_constant_ms
+    if sled and tau_ms > 0:
+        r = 1.0 / (tau_ms * 1e-3)
+        A[1, 1] = -r
+        A[2, 1] = -a.beta + a.alpha * r
     B = np.array([wc * d.kv, 0.0, 0.0])
     C = np.array([0.0, 0.0, a.k])
     return A, B, C
@@ -71,9 +92,10 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
     return E[:n, :n], E[:n, n]
 
 
-def zoh_matrices(scenario: Scenario) -> PlantMatrices:
-    """Exact ZOH discretization at the loop rate (matrix exponential of the augmented system)."""
-    A, B, _ = continuous_state_space(scenario)
+def zoh_matrices(scenario: Scenario, sled: bool = False) -> PlantMatrices:
+    """Exact ZOH discretization at the loop rate (matrix exponential of the augmented system);
+    ``sled=True``: the seek-mode plant with lens-shift compensation."""
+    A, B, _ = continuous_state_space(scenario, sled)
     dt = scenario.tick_s
     ad3, bd3 = _zoh(A, B, dt)
     ad2, bd2 = _zoh(A[1:, 1:], np.array([0.0, 1.0]), dt)

@@ -82,6 +82,7 @@ class SeekConfig:
     track_pitch_um: float
     tracks: int
     peak_velocity_mm_s: float
+    sled_time_constant_ms: float
 
 
 # (section, key) -> (lower bound, upper bound, bound inclusive?) for numeric checks.
@@ -109,6 +110,7 @@ _LIMITS: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("dsp", "dac_bits"): (2, 16, True),
     ("seek", "track_pitch_um"): _POSITIVE,
     ("seek", "peak_velocity_mm_s"): _POSITIVE,
+    ("seek", "sled_time_constant_ms"): _NON_NEGATIVE,
 }
 
 _SECTIONS: dict[str, type] = {

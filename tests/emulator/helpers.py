@@ -24,12 +24,19 @@ def phase_deg_diff(a: complex, b: complex) -> float:
     return float(np.degrees(np.angle(a / b)))
 
 
-def true_loop(sc, controller_tf):
+def true_loop(sc, controller_tf, sled: bool = False):
     """L(z) = C(z) z^-d G(z): G the ZOH discretization (python-control) of K_v V_f P_f with
-    the scenario's TRUE actuator, z^-d the computation delay."""
+    the scenario's TRUE actuator, z^-d the computation delay.
+
+    ``sled=True``: the seek-mode actuator with lens-shift compensation, the sled following the
+    lens shift q_r with rate r = 1/tau (dq_r/dt = w - r q_r, dw/dt = i - alpha (w - r q_r)
+    - beta q_r), whose velocity response is k (s + r) / (s^2 + (alpha + r) s + beta)."""
     a = sc.actuator
     wc = 2 * np.pi * sc.driver.cutoff_hz
-    plant = control.tf([a.k, 0], [1, a.alpha, a.beta]) * control.tf([sc.driver.kv * wc], [1, wc])
+    tau_ms = sc.seek.sled_time_constant_ms
+    r = 1e3 / tau_ms if sled and tau_ms > 0 else 0.0
+    act = control.tf([a.k, a.k * r], [1, a.alpha + r, a.beta])
+    plant = act * control.tf([sc.driver.kv * wc], [1, wc])
     g = control.c2d(plant, sc.tick_s, "zoh")
     delay = control.tf([1], [1] + [0] * sc.dsp.delay_ticks, sc.tick_s)
     return controller_tf * g * delay

@@ -36,28 +36,52 @@ def test_profile_is_a_raised_cosine_of_the_configured_peak(scenario):
     assert np.abs(r - ideal).max() < 1e-4 * ideal.max()
 
 
-def test_closed_loop_seek_follows_the_predicted_response(scenario):
-    """With a clean disk, v_m during a seek is T(z) v_r of the true discrete loop
-    (python-control) to within the ADC's resolution, and the beam ends where the loop's
-    tracking error says (the factory loop falls ~10 tracks short: no integrator)."""
-    sc = scenario.replace(disk={"harmonics_mm_s": [], "bias_mm_s": 0.0, "noise_mm_s": 0.0},
-                          adc={"uf_noise_v": 0.0})
+def _clean_seek(sc):
     drive = Drive(sc)
     cap = drive.run(4000, "seek", tracks=200)           # a seek spanning two calls
     rest = drive.run(2000, "seek")
     vr_codes = np.concatenate([cap.codes["vr"], rest.codes["vr"]]).astype(np.int64)
+    return cap, rest, vr_codes
+
+
+@pytest.mark.parametrize("sled_ms", [0.0, 5.0])
+def test_closed_loop_seek_follows_the_predicted_response(scenario, sled_ms):
+    """With a clean disk, v_m during a seek is T(z) v_r of the true discrete loop
+    (python-control) to within the ADC's resolution, with and without the sled's lens-shift
+    compensation, and the beam ends where the loop's tracking error says."""
+    sc = scenario.replace(disk={"harmonics_mm_s": [], "bias_mm_s": 0.0, "noise_mm_s": 0.0},
+                          adc={"uf_noise_v": 0.0}, seek={"sled_time_constant_ms": sled_ms})
+    cap, rest, vr_codes = _clean_seek(sc)
     assert vr_codes.sum() * reference_unit_m(sc) == pytest.approx(200 * 0.74e-6, rel=1e-10)
     assert np.all(rest.codes["vr"][-500:] == 0)
     assert not any(cap.truth["saturation"].values())
     vm = np.concatenate([cap.vm, rest.vm])
-    loop = true_loop(sc, factory_controller_tf(scenario=sc))
+    loop = true_loop(sc, factory_controller_tf(scenario=sc), sled=sled_ms > 0)
     t_cl = control.feedback(loop, 1)
     vr = vr_codes * cap.lsb["vr"]
     predicted = control.forced_response(t_cl, U=vr).outputs
     assert np.abs(vm - predicted).max() < 1.5 * cap.lsb["vm"]
     moved = vm.sum() / cap.rate_hz / sc.track_pitch_m
     assert moved == pytest.approx(predicted.sum() / cap.rate_hz / sc.track_pitch_m, abs=0.1)
-    assert 180 < moved < 200
+    if sled_ms == 0:
+        assert 180 < moved < 200        # no integrator: the spring pulls the lens back
+    else:
+        assert 195 < moved < 200.5
+
+
+def test_sled_compensation_removes_the_spring_return_after_a_seek(scenario):
+    """Without the sled the lens, 148 um off its rest position after 200 tracks, is pulled
+    back by its spring against the velocity loop; with the sled following it, the actuator's
+    (true) velocity after arrival stays an order of magnitude smaller."""
+    clean = {"harmonics_mm_s": [], "bias_mm_s": 0.0, "noise_mm_s": 0.0}
+    after = {}
+    for sled_ms in (0.0, 5.0):
+        sc = scenario.replace(disk=clean, adc={"uf_noise_v": 0.0},
+                              seek={"sled_time_constant_ms": sled_ms})
+        _, rest, _ = _clean_seek(sc)
+        after[sled_ms] = np.abs(rest.truth["vf"][-1000:]).max()
+    assert after[0.0] > 4e-4
+    assert after[5.0] < 0.1 * after[0.0]
 
 
 def test_zero_tracks_is_refused(scenario):
