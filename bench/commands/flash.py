@@ -104,13 +104,9 @@ def _seek_test(link: Any, tracks: int):
     from bench.seek_test import SeekPlan
 
     plan = SeekPlan(tracks=tracks)
-    bias: list[float] = []
 
     def seek(master: Any) -> SeekVerdict:
-        board = BoardClient(master)
-        if not bias:
-            bias.append(workflow.channel_bias(board))
-        score, _ = workflow.seek_test(board, plan, bias_m_s=bias[0])
+        score, _ = workflow.seek_test(BoardClient(master), plan)
         return SeekVerdict(score.passed, f"residual {score.residual_m_s * 1e3:.3f} mm/s, "
                            f"max error {score.max_error_m_s * 1e3:.3f} mm/s", score.section())
 

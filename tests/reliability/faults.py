@@ -40,8 +40,9 @@ from tests.protocol.links import PipePort
 
 _channels = itertools.count()
 
-#: short timeouts so a fault costs milliseconds, not the standard's seconds
-FAST_TIMEOUTS = Timeouts(t1=0.05, t2=0.2, t3=0.2, t4=0.2, t5=0.1, t7=0.3)
+#: short response timeouts so a fault costs milliseconds, not the standard's seconds; t7 (how
+#: long BUSY is waited out, and PROGRAM_RESET) stays long: a loaded host runs captures slowly
+FAST_TIMEOUTS = Timeouts(t1=0.05, t2=0.2, t3=0.2, t4=0.2, t5=0.1, t7=2.0)
 
 
 class LinkFaults:
@@ -297,7 +298,8 @@ def capture(master: Master, mode: Mode, samples: int, channels: int, decimation:
     master.write("capture_channels", channels)
     master.write("capture_decimation", decimation)
     master.write("capture_samples", samples)
-    master.write("capture_control", 1)
+    # START is a command, not a value: a verify-and-repeat could start a second capture
+    master.write("capture_control", 1, verify=False)
     status = wait_capture(master)
     if status & Status.ERROR:
         raise RuntimeError(f"capture failed (capture_error {master.read('capture_error')})")

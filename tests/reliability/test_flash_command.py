@@ -1,0 +1,84 @@
+"""``fineseek flash`` on the embedded board: exit codes, one line per error, the state report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench.cli import main
+from emulator.firmware import Firmware
+from protocol import image
+from protocol.dsp_format import FixedPointController
+
+from .campaigns import scaled_image
+
+
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    d = tmp_path_factory.mktemp("images")
+    fw = Firmware()
+    weak = d / "weak.img"
+    weak.write_bytes(scaled_image(fw, 1.0))          # the factory loop
+    slow = d / "slow.img"
+    slow.write_bytes(scaled_image(fw, 0.3))          # 0.3 x its gain: misses the tolerance
+    ref = fw.controller()
+    wild = d / "wild.img"                             # 100 x the gain: unstable
+    wild.write_bytes(image.pack(FixedPointController(ref.sections, ref.shifts, ref.gain * 100,
+                                                     ref.fmt), 500_000))
+    corrupt = d / "corrupt.img"
+    corrupt.write_bytes(weak.read_bytes()[:-1] + b"\x00")
+    fw.close()
+    return {"weak": weak, "slow": slow, "wild": wild, "corrupt": corrupt,
+            "missing": d / "nothing.img"}
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(["flash", *argv, "--fast"])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_state_reports_a_factory_board(capsys):
+    code, out, _ = run(capsys, "--state", "--json")
+    state = json.loads(out)
+    assert code == 0 and state["boot_source"] == 3 and state["selected_bank"] is None
+    assert state["banks"]["A"]["erased"] and state["interrupted"] == []
+
+
+@pytest.mark.parametrize("which, match", [("missing", "No such file"),
+                                          ("corrupt", "not a valid coefficient image: CRC")])
+def test_missing_or_corrupt_image_is_a_usage_error(capsys, images, which, match):
+    code, _, err = run(capsys, str(images[which]))
+    assert code == 2 and match in err and err.count("\n") == 1
+
+
+def test_unstable_image_is_refused_by_the_interlocks(capsys, images):
+    code, _, err = run(capsys, str(images["wild"]), "--k-c", "1.6")
+    assert code == 1 and "interlock stability: the loop is unstable" in err
+    assert err.count("\n") == 1
+
+
+def test_a_failed_ram_trial_exits_1_and_leaves_flash_untouched(capsys, images):
+    code, _, err = run(capsys, str(images["slow"]), "--k-c", "1.6")
+    assert code == 1 and "RAM trial: seek test failed (residual" in err
+    assert "flash untouched" in err and err.count("\n") == 1
+
+
+def test_a_passing_image_is_committed_and_verified(capsys, images):
+    code, out, _ = run(capsys, str(images["weak"]), "--k-c", "1.6", "--json")
+    result = json.loads(out)
+    assert code == 0 and result["verified"] and result["bank"] == 1
+    assert result["found"]["boot_source"] == 3 and result["final"]["boot_source"] == 1
+    assert [s["passed"] for s in result["seeks"]] == [True, True]    # RAM trial and health
+    assert result["steps"].index("verify") < result["steps"].index("commit")
+
+
+def test_rollback_without_a_bank_is_a_usage_error(capsys):
+    code, _, err = run(capsys, "--rollback")
+    assert code == 2 and "factory controller" in err
+
+
+def test_image_and_rollback_exclude_each_other(capsys, images):
+    code, _, err = run(capsys, str(images["weak"]), "--state")
+    assert code == 2 and "take no IMAGE" in err
