@@ -78,7 +78,14 @@ class RunPlan:
 
 
 _SEEK_KEYS = {"tracks": int, "peak_velocity_mm_s": float, "decimation": int,
-              "arrival_ms": float, "hold_rotations": int}
+              "arrival_ms": float, "follow_rotations": int, "hold_rotations": int,
+              "harmonics": int}
+
+
+#: Peak velocity of the seek test's reference profile (mm/s) unless [seek] says otherwise: a
+#: 200-track move in 14.8 ms, which a one-degree-of-freedom velocity loop at the paper's
+#: bandwidth follows to within the tolerance at arrival (docs/run.md); 0 takes the board's.
+DEFAULT_SEEK_PEAK_MM_S = 20.0
 
 
 def _convert(table: str, key: str, value: Any, kind: type) -> Any:
@@ -117,12 +124,14 @@ def run_plan(cfg, tolerance_m_s: float, design_limit_m_s: float) -> RunPlan:
         if key not in _SEEK_KEYS:
             raise UsageError(f"[seek] unknown key {key!r}; known: {', '.join(_SEEK_KEYS)}")
         seek_raw[key] = _convert("seek", key, value, _SEEK_KEYS[key])
-    peak = seek_raw.get("peak_velocity_mm_s")
+    peak = seek_raw.get("peak_velocity_mm_s", DEFAULT_SEEK_PEAK_MM_S)
     seek = SeekPlan(tracks=seek_raw.get("tracks", 200),
                     peak_velocity_m_s=peak * 1e-3 if peak else None,
                     decimation=seek_raw.get("decimation", 25),
                     arrival_s=seek_raw.get("arrival_ms", 1.0) * 1e-3,
-                    hold_rotations=seek_raw.get("hold_rotations", 2),
+                    follow_rotations=seek_raw.get("follow_rotations", 4),
+                    hold_rotations=seek_raw.get("hold_rotations", 1),
+                    harmonics=seek_raw.get("harmonics", 16),
                     tolerance_m_s=tolerance_m_s, design_limit_m_s=design_limit_m_s)
     for name, value in (("[estimation] disks", estimate.disks),
                         ("[estimation] decimation", estimate.decimation),

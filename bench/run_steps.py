@@ -248,18 +248,13 @@ def paper_controller(ctx: RunContext) -> None:
     board.load_working_image(data)
     try:
         score, _ = wf.seek_test(board, plan.seek, rpm=plan.estimate.target_rpm,
-                                bias_m_s=_bias(ctx), rec=_rec(ctx), name="seek_paper16")
+                                rec=_rec(ctx), name="seek_paper16")
     finally:
         board.restore_reference_page()
     ctx.state["paper_seek"] = score
     ctx.event("calibration", f"paper's controller (16): residual {score.residual_m_s * MM:.3f} "
               f"mm/s, track-following error {score.max_error_m_s * MM:.3f} mm/s",
               score.section())
-
-
-def _bias(ctx: RunContext) -> float:
-    est = ctx.state["estimates"][_plan(ctx).estimate.target_rpm]
-    return float(np.mean([e.bias_m_s for e in est.estimates]))
 
 
 def _seek_verdict(ctx: RunContext, name: str):
@@ -269,7 +264,7 @@ def _seek_verdict(ctx: RunContext, name: str):
     def run(_master) -> SeekVerdict:
         plan = _plan(ctx)
         score, _ = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
-                                bias_m_s=_bias(ctx), rec=_rec(ctx),
+                                rec=_rec(ctx),
                                 name=f"{name}_{len(ctx.state.setdefault(name, [])) + 1}")
         ctx.state[name].append(score)
         return SeekVerdict(score.passed, f"residual {score.residual_m_s * MM:.3f} mm/s, "
@@ -334,13 +329,14 @@ def write_bytes(path: Path, data: bytes) -> None:
     Measurement("seek.residual_mm_s", "mm/s", low=0.0,
                 doc="remaining velocity at the target track (<= the tolerance)"),
     Measurement("seek.max_error_mm_s", "mm/s", low=0.0,
-                doc="largest track-following velocity error after arrival (<= v_emx)"),
+                doc="largest track-following velocity error amplitude at a rotation "
+                    "harmonic (eq. 12: <= v_emx)"),
 ])
 def final_seek(ctx: RunContext) -> None:
     """Seek test on the controller the board booted from flash (paper Fig. 11)."""
     plan = _plan(ctx)
     score, cap = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
-                              bias_m_s=_bias(ctx), rec=_rec(ctx), name="seek_final")
+                              rec=_rec(ctx), name="seek_final")
     ctx.state["final_seek"] = score
     ctx.record_section("seek", score.section())
     ctx.measure("seek.residual_mm_s", score.residual_m_s * MM)
@@ -348,7 +344,7 @@ def final_seek(ctx: RunContext) -> None:
     if not score.passed:
         raise CheckFailed(f"seek out of tolerance: residual {score.residual_m_s * MM:.3f} mm/s "
                           f"(limit {plan.seek.tolerance_m_s * MM:.3f}), track-following error "
-                          f"{score.max_error_m_s * MM:.3f} mm/s "
+                          f"{score.max_error_m_s * MM:.3f} mm/s at a harmonic "
                           f"(limit {plan.seek.design_limit_m_s * MM:.3f})")
 
 

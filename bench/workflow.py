@@ -19,7 +19,7 @@ import numpy as np
 from bench import progress
 from bench.board_client import BoardCapture, BoardClient
 from bench.plan import AdjustPlan, EstimatePlan
-from bench.seek_test import SeekPlan, SeekScore, score_seek, seek_samples
+from bench.seek_test import SeekPlan, SeekScore, follow_samples, score_seek, seek_samples
 
 log = logging.getLogger(__name__)
 
@@ -171,44 +171,25 @@ def _cic_group_delay_s(decimation: int, loop_rate_hz: float) -> float:
     return 3 * (decimation - 1) / 2 / loop_rate_hz
 
 
-def channel_bias(board: BoardClient, rotations: int = 4, decimation: int = 25,
-                 rpm: float | None = None) -> float:
-    """DC bias of the measured velocity channel, m/s: the mean of v_m over whole rotations
-    in regulate mode (a velocity loop cannot reject DC, S(0) = 1, so it is what the channel
-    adds; the paper removes it)."""
-    ident = board.identify()
-    if rpm is not None:
-        board.master.write("rpm", int(round(rpm)))
-    rotation_hz = float(board.master.read("rpm")) / 60.0
-    samples = int(round(rotations * ident.loop_rate_hz / rotation_hz / decimation))
-    cap = board.capture("regulate", samples, decimation=decimation, channels=("vm",),
-                        delay_ticks=int(0.01 * ident.loop_rate_hz))
-    return float(np.mean(cap.si("vm")))
-
-
-def seek_test(board: BoardClient, plan: SeekPlan, rpm: float | None = None,
-              bias_m_s: float | None = None, rec=None,
+def seek_test(board: BoardClient, plan: SeekPlan, rpm: float | None = None, rec=None,
               name: str = "seek") -> tuple[SeekScore, BoardCapture]:
-    """Run a seek of ``plan.tracks`` tracks on the board and score it (bench.seek_test).
-
-    ``bias_m_s`` is the measured channel's DC bias; None measures it first with a short
-    regulate capture.
-    """
+    """Run a seek test on the board (track-following capture, then the seek) and score it
+    (:mod:`bench.seek_test`)."""
     ident = board.identify()
     if rpm is not None:
         board.master.write("rpm", int(round(rpm)))
     rotation_hz = float(board.master.read("rpm")) / 60.0
-    if bias_m_s is None:
-        bias_m_s = channel_bias(board)
+    settle = int(0.01 * ident.loop_rate_hz)
+    follow = board.capture("regulate", follow_samples(plan, ident.loop_rate_hz, rotation_hz),
+                           decimation=plan.decimation, channels=("vm",), delay_ticks=settle)
+    record_capture(rec, follow, f"{name}_follow")
     peak = plan.peak_velocity_m_s or float(board.master.read("seek_peak_velocity")) or 0.06
     samples = seek_samples(plan, ident.loop_rate_hz, rotation_hz, ident.track_pitch_m, peak)
     with progress.bar(f"seek {plan.tracks} tracks") as bar:
         cap = board.capture("seek", samples, decimation=plan.decimation,
-                            channels=("vm", "uf", "vr"),
-                            delay_ticks=int(0.01 * ident.loop_rate_hz),
-                            seek_tracks=plan.tracks,
+                            channels=("vm", "uf", "vr"), seek_tracks=plan.tracks,
                             seek_peak_m_s=plan.peak_velocity_m_s or 0.0, progress=bar)
     record_capture(rec, cap, name)
-    score = score_seek(cap.si("vm"), cap.si("vr"), cap.rate_hz, rotation_hz, plan, bias_m_s,
-                       _cic_group_delay_s(plan.decimation, ident.loop_rate_hz))
+    score = score_seek(follow.si("vm"), follow.rate_hz, cap.si("vm"), cap.si("vr"), cap.rate_hz,
+                       rotation_hz, plan, _cic_group_delay_s(plan.decimation, ident.loop_rate_hz))
     return score, cap
