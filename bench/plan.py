@@ -83,9 +83,9 @@ _SEEK_KEYS = {"tracks": int, "peak_velocity_mm_s": float, "decimation": int,
 
 
 #: Peak velocity of the seek test's reference profile (mm/s) unless [seek] says otherwise: a
-#: 200-track move in 14.8 ms, which a one-degree-of-freedom velocity loop at the paper's
+#: 200-track move in 19.7 ms, which a one-degree-of-freedom velocity loop at the paper's
 #: bandwidth follows to within the tolerance at arrival (docs/run.md); 0 takes the board's.
-DEFAULT_SEEK_PEAK_MM_S = 20.0
+DEFAULT_SEEK_PEAK_MM_S = 15.0
 
 
 def _convert(table: str, key: str, value: Any, kind: type) -> Any:

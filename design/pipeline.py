@@ -18,7 +18,7 @@ from design.fixedpoint import DEFAULT_BOARD, BoardFormat, Realization, realize
 from design.lmin import minimum_loop_gain
 from design.loop import DiscreteLoop, weighted_sensitivity_peak
 from design.synthesis import SynthesisResult, synthesize
-from design.weight_fit import fit_weight
+from design.weight_fit import with_harmonic_peaks
 
 log = logging.getLogger(__name__)
 
@@ -84,12 +84,20 @@ def _finite_or_none(x: float) -> float | None:
 def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,
                             amplitude_m_s: np.ndarray, reference_m_s: np.ndarray | None = None
                             ) -> control.TransferFunction:
-    """Fit W(s) to L_min of the disturbance harmonics (and the reference, if given)."""
+    """Fit W(s) to L_min of the disturbance harmonics (and the reference, if given).
+
+    ``[weight_fit]`` keys: ``margin``, ``max_order``, ``dc_max`` (the base fit) and
+    ``peak_above``, ``peak_zeta`` (a gain peak for every harmonic whose L_min exceeds
+    ``peak_above``: :func:`design.weight_fit.with_harmonic_peaks`).
+    """
     opts = cfg.section("weight_fit")
     req = minimum_loop_gain(frequency_hz, amplitude_m_s, cfg.v_emx_m_s, reference_m_s)
-    return fit_weight(req, margin=float(opts.get("margin", 0.05)),
-                      max_order=int(opts.get("max_order", 4)),
-                      dc_max=float(opts.get("dc_max", 0.5))).weight
+    weight, _ = with_harmonic_peaks(req, peak_above=float(opts.get("peak_above", 6.0)),
+                                    margin=float(opts.get("margin", 0.05)),
+                                    max_order=int(opts.get("max_order", 3)),
+                                    dc_max=float(opts.get("dc_max", 0.5)),
+                                    zeta_z=float(opts.get("peak_zeta", 1.0)))
+    return weight
 
 
 def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None,

@@ -447,10 +447,8 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     log.info("lambda search: lambda = %.4g, gamma = %.5g (%d LMIs)", lam, gamma_opt,
              len(history))
 
-    sol, gs, gamma_b = _conditioned_solve(plant, weight, lam, channels, options, lmi,
-                                          gamma_opt)
-    controller = condition_controller(_controller_from(gs, sol, options.time_scale_rad_s),
-                                      options.implementation.loop_rate_hz / 10.0)
+    controller, gamma_b = _conditioned_controller(plant, weight, lam, channels, options, lmi,
+                                                  gamma_opt)
     ver = verify(controller, plant, weight, k_c=k_c, n_samples=options.samples,
                  seed=options.seed)
     result = SynthesisResult(controller, gamma_b, lam, ver, channels, history)
@@ -458,27 +456,42 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     return result
 
 
-def _conditioned_solve(plant: Plant, weight: control.TransferFunction, lam: float,
-                       channels: Channels, options: SynthesisOptions, lmi: HinfLmi,
-                       gamma_opt: float) -> tuple[LmiSolution, GeneralizedPlant, float]:
+def _conditioned_controller(plant: Plant, weight: control.TransferFunction, lam: float,
+                            channels: Channels, options: SynthesisOptions, lmi: HinfLmi,
+                            gamma_opt: float) -> tuple[control.StateSpace, float]:
     """The final solve at the chosen lambda: minimize tr X + tr Y at gamma slightly above the
-    optimum (a well-conditioned controller). On badly conditioned data the interior-point
-    solver can fail on that problem although it solved the gamma minimization; then the
-    back-off is widened, and as a last resort the gamma-minimizing solution itself is used.
-    Whatever comes out is verified independently by the caller."""
-    for backoff in (options.backoff, max(0.1, 3 * options.backoff), 0.3):
-        gamma_b = gamma_opt * (1.0 + backoff)
+    optimum, for a well-conditioned controller, and recover it.
+
+    On badly conditioned data the interior-point solver can fail on that problem although it
+    solved the gamma minimization, or return a controller with unstable poles (legal for
+    H-infinity, but not what a board should run: it winds up under saturation and cannot be
+    realized as a stable cascade). Then the back-off is widened; the first stable controller
+    wins, and the last one recovered is returned otherwise. Whatever comes out is verified
+    independently by the caller.
+    """
+    rolloff = options.implementation.loop_rate_hz / 10.0
+    last: tuple[control.StateSpace, float] | None = None
+    for backoff in (options.backoff, max(0.1, 3 * options.backoff), 0.3, None):
         try:
-            sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options,
-                                         gamma_max=gamma_b, lmi=lmi)
-            return sol, gs, gamma_b
+            if backoff is None:
+                sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, lmi=lmi)
+                gamma_b = sol.gamma
+            else:
+                gamma_b = gamma_opt * (1.0 + backoff)
+                sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options,
+                                             gamma_max=gamma_b, lmi=lmi)
         except InfeasibleError as exc:
-            log.warning("conditioned solve at gamma %.4g failed (%s); widening the back-off",
-                        gamma_b, exc)
-    sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, lmi=lmi)
-    log.warning("using the gamma-minimizing solution at lambda %.4g (gamma %.4g)", lam,
-                sol.gamma)
-    return sol, gs, sol.gamma
+            log.warning("conditioned solve at back-off %s failed (%s)", backoff, exc)
+            continue
+        controller = condition_controller(_controller_from(gs, sol, options.time_scale_rad_s),
+                                          rolloff)
+        last = (controller, gamma_b)
+        if np.all(controller.poles().real < 0):
+            return last
+        log.warning("back-off %s gives a controller with unstable poles; widening", backoff)
+    if last is None:
+        raise InfeasibleError(f"the synthesis LMI at lambda {lam:.4g} could not be solved again")
+    return last
 
 
 def _check_weight(weight: control.TransferFunction) -> None:

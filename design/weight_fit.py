@@ -173,3 +173,59 @@ def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 
     log.info("weight fit: order %d, |W(0)| %.3f, min |W|/L_min %.3f", n,
              float(np.abs(wtf(0))), fit.min_ratio)
     return fit
+
+
+def with_harmonic_peaks(req: LoopGainRequirement, peak_above: float, margin: float = 0.05,
+                        max_order: int = 3, dc_max: float = 0.5, floor: float = 0.5,
+                        zeta_z: float = 1.0) -> tuple[control.TransferFunction, list[dict]]:
+    """A weight for a requirement with isolated tall harmonics: a low-order fit under a cap,
+    times one second-order peak per harmonic above it.
+
+    A disk with a large eccentricity asks for a loop gain at its rotation frequency an order of
+    magnitude above what the other harmonics ask. A weight with real roots can only reach it
+    by staying high over a wide band (it rolls off as 1/s), which pushes the crossover into
+    the computation delay; the servo engineer's answer is a narrow gain peak at the rotation
+    frequency. Here the base weight is fitted to ``min(L_min, peak_above)``, and each harmonic
+    with ``L_min > peak_above`` gets the factor
+
+        (s^2 + 2 zeta_z w_h s + w_h^2) / (s^2 + 2 (zeta_z / g_h) w_h s + w_h^2)
+
+    (unity far from w_h, ``g_h`` at it), with ``g_h`` lifting the weight to
+    ``(1 + margin) L_min`` there. Stable and minimum phase by construction.
+
+    Parameters
+    ----------
+    req : LoopGainRequirement
+    peak_above : float
+        L_min level above which a harmonic gets its own peak (<= 0: never).
+    margin, max_order, dc_max, floor :
+        As for :func:`fit_weight` (the base fit).
+    zeta_z : float
+        Damping of the peak's zeros: its width (the peak's poles have ``zeta_z / g_h``).
+
+    Returns
+    -------
+    weight : control.TransferFunction
+    peaks : list of dict
+        ``frequency_hz``, ``gain``, ``zeta_p`` of each peak added.
+    """
+    if peak_above <= 0 or not np.any(req.l_min > peak_above):
+        return fit_weight(req, margin, max_order, dc_max, floor).weight, []
+    if not zeta_z > 0:
+        raise DesignError(f"peak zeta must be > 0, got {zeta_z}")
+    capped = LoopGainRequirement(req.freq_hz, np.minimum(req.l_min, peak_above), req.vd_m_s,
+                                 req.vr_m_s, req.v_emx_m_s)
+    weight = fit_weight(capped, margin, max_order, dc_max, floor).weight
+    peaks = []
+    for f_h, l_h in zip(req.freq_hz, req.l_min, strict=True):
+        if l_h <= peak_above:
+            continue
+        w_h = 2 * np.pi * float(f_h)
+        g = (1 + margin) * float(l_h) / float(np.abs(np.squeeze(weight(1j * w_h))))
+        if g <= 1:
+            continue
+        weight = weight * control.tf([1.0, 2 * zeta_z * w_h, w_h**2],
+                                     [1.0, 2 * zeta_z / g * w_h, w_h**2])
+        peaks.append({"frequency_hz": float(f_h), "gain": g, "zeta_p": zeta_z / g})
+        log.info("weight: peak x%.2f at %.1f Hz (zeta_p %.4f)", g, f_h, zeta_z / g)
+    return weight, peaks
