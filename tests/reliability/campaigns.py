@@ -8,6 +8,7 @@ corrupt board with no error: the number that must stay 0).
 
 from __future__ import annotations
 
+import time
 import zlib
 from dataclasses import dataclass, field
 
@@ -16,7 +17,7 @@ from bench.flashing import flash, read_state, rollback
 from protocol import XcpError, image
 from protocol.constants import Command
 from protocol.dsp_format import FixedPointController
-from protocol.memory_map import BOARD_MAP, Channel, ControllerSource, Mode
+from protocol.memory_map import Channel, ControllerSource, Mode
 
 from .faults import Rig, board_seek_test, capture
 
@@ -120,6 +121,7 @@ def judge_board(rig: Rig, allowed_crcs: set[int]) -> str:
     if img.crc32 not in allowed_crcs:
         return f"board runs CRC 0x{img.crc32:08X}, neither the old nor the new image"
     master = rig.clean_master()
+    time.sleep(0.05)                                 # late packets of the faulty link land
     master.connect()
     state = read_state(master)
     if state.running_crc != img.crc32 or state.boot_source != src:

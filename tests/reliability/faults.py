@@ -244,8 +244,13 @@ class Rig:
         self.master = Master(self.master_faults, memory_map=BOARD_MAP, timeouts=timeouts)
 
     def faults(self, enabled: bool) -> None:
-        """Switch every injector on or off."""
+        """Switch every injector on or off (off also drops the packets still held back: the
+        clean link starts empty, as after reconnecting a cable)."""
         self.master_faults.enabled = self.slave_faults.enabled = enabled
+        if not enabled:
+            for f in (self.master_faults, self.slave_faults):
+                with f._lock:
+                    f._held.clear()
         for n in getattr(self, "noise", []):
             n.enabled = enabled
 
