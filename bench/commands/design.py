@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="disturbance estimate JSON: {'frequency_hz': [...], "
                         "'amplitude_m_s': [...], 'k_c': float}; fits W instead of [weight]")
     p.add_argument("--out", type=Path, default=Path("design.json"), help="output JSON")
+    p.add_argument("--image", type=Path, metavar="FILE",
+                   help="also pack the quantized controller as a coefficient image for the "
+                        "emulated board's format (FSQ29-DF1, 500 kHz), for `fineseek flash`")
     p.set_defaults(func=run)
 
 
@@ -65,6 +68,15 @@ def run(args: argparse.Namespace) -> int:
     with os.fdopen(fd, "w") as fh:
         json.dump(data, fh, indent=2)
     os.replace(tmp, out)
+    if args.image is not None:
+        from bench.run_steps import write_bytes
+        from bench.workflow import to_board_controller
+        from protocol import image
+        from protocol.dsp_format import DEFAULT_FORMAT
+
+        q = result.realization.controller
+        write_bytes(args.image, image.pack(to_board_controller(q, DEFAULT_FORMAT),
+                                           q.fmt.loop_rate_hz))
     c = data["controller"]
     print(f"controller order {c['order']}, gamma {c['gamma']:.4f}, lambda {c['lambda']:.4g}, "
           f"worst ||WS|| on the box {c['robust_gamma_worst']:.4f}")

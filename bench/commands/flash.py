@@ -96,21 +96,25 @@ def design_k_c(args: argparse.Namespace) -> float:
     return float(k_c)
 
 
-def _seek_test(link: Any, tracks: int):
-    """The bench's seek test (bench.workflow.seek_test) as the flash procedure wants it."""
+def _seek_test(cfg: Any, tracks: int):
+    """The bench's seek test (bench.workflow.seek_test, with the configuration's [seek] plan
+    and limits) as the flash procedure wants it."""
+    import dataclasses
+
     from bench import workflow
     from bench.board_client import BoardClient
     from bench.flashing import SeekVerdict
-    from bench.seek_test import SeekPlan
+    from bench.plan import run_plan
 
-    plan = SeekPlan(tracks=tracks)
+    plan = dataclasses.replace(run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s).seek,
+                               tracks=tracks)
 
     def seek(master: Any) -> SeekVerdict:
         score, _ = workflow.seek_test(BoardClient(master), plan)
         return SeekVerdict(score.passed, f"residual {score.residual_m_s * 1e3:.3f} mm/s, "
                            f"max error {score.max_error_m_s * 1e3:.3f} mm/s", score.section())
 
-    return seek
+    return seek, plan
 
 
 def _print(result: Any, as_json: bool, what: str) -> None:
@@ -168,11 +172,12 @@ def run(args: argparse.Namespace) -> int:
             result = flashing.rollback(link.master, on_event=on_event, reconnect=link.reconnect)
             _print(result, args.json, "rollback")
             return 0
-        peak = float(link.master.read("seek_peak_velocity")) or 0.06
+        seek_test, plan = _seek_test(cfg, args.tracks)
+        peak = plan.peak_velocity_m_s or float(link.master.read("seek_peak_velocity")) or 0.06
         spec = SeekSpec(tracks=args.tracks, track_pitch_m=float(link.master.read("id_track_pitch")),
                         peak_velocity_m_s=peak,
                         current_limit_a=cfg.implementation.current_limit_a)
-        result = flashing.flash(link.master, data, _seek_test(link, args.tracks),
+        result = flashing.flash(link.master, data, seek_test,
                                 ram_only=args.ram_only, plant=plant, seek=spec,
                                 on_event=on_event, reconnect=link.reconnect)
         _print(result, args.json, "ram-only" if args.ram_only else "flash")

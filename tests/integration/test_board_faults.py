@@ -119,7 +119,9 @@ def test_busy_board_answers_busy_while_capturing(can_pair):
         master.connect()
         master.write("mode", Mode.REGULATE)
         master.write("capture_channels", 0b1)
-        master.write("capture_samples", 200_000)   # 0.4 s of board time, paced to wall time
+        master.write("capture_decimation", 8)
+        master.write("capture_samples", 150_000)   # 2.4 s of board time, paced to wall time
+        # (long enough that a loaded machine still sends the next commands while it runs)
         master.write("capture_control", 1)
         with pytest.raises(XcpResponseError) as exc:
             master.upload(BOARD_MAP.item("capture_buffer").address, 16)
@@ -128,7 +130,7 @@ def test_busy_board_answers_busy_while_capturing(can_pair):
             master.write("rpm", 3600)
         assert exc.value.code == ErrorCode.ERR_CMD_BUSY
         assert master.read("capture_status") & 1     # status stays readable
-        assert board.firmware.wait_idle(5)
+        assert board.firmware.wait_idle(15)
         assert len(master.upload(BOARD_MAP.item("capture_buffer").address, 16)) == 16
     finally:
         board.stop()

@@ -1,0 +1,161 @@
+"""The single-step commands (info, adjust, capture, estimate, seek) on the embedded board, and
+what every command does with bad input: the right exit code, one clear line, nothing
+half-written."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from bench.recording import read_recording
+from bench.summary import read_summary
+
+from .conftest import run_cli, spawn
+
+
+def test_info_reads_back_the_factory_controller(capsys):
+    assert run_cli("info", "--fast", "--json") == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["identification"]["dsp"]["name"] == "FSQ29-DF1"
+    assert data["controller"]["source"] == "RAM"           # a copy of the booted image
+    assert data["status"]["boot_source"] == "FACTORY"
+    from emulator import factory_controller
+
+    fc = factory_controller()
+    assert data["controller"]["sections"] == fc.sections.tolist()
+    assert data["controller"]["gain"] == fc.gain
+
+
+def test_adjust_capture_estimate_chain(tmp_path, capsys):
+    adj = tmp_path / "adjust.json"
+    assert run_cli("adjust", "--fast", "--out", adj) == 0
+    k_c = json.loads(adj.read_text())["k_c"]
+    assert k_c == pytest.approx(918.4 / 574.0, rel=0.01)
+    caps = []
+    for disk in (0, 1):
+        path = tmp_path / f"disk{disk}.mcap"
+        assert run_cli("capture", "--fast", "--rpm", "7200", "--disk", str(disk),
+                       "--seconds", "0.1", "--out", path) == 0
+        caps.append(path)
+    rec = read_recording(caps[0]).captures["capture"]
+    assert rec.codes["vm"].dtype == np.int16 and len(rec) == 5000
+    assert rec.meta["run"]["rpm"] == 7200 and rec.meta["run"]["disk"] == 0
+    out = tmp_path / "disturbance.json"
+    assert run_cli("estimate", *caps, "--adjust", adj, "--out", out) == 0
+    data = json.loads(out.read_text())
+    from emulator import Scenario
+    from emulator.disturbance import disk_harmonics
+
+    truth = np.mean([disk_harmonics(Scenario.default(), d, 7200).amplitude_m_s
+                     for d in (0, 1)], axis=0)
+    est = np.array([h["amplitude_mm_s"] for h in data["speeds"]["7200"]["harmonics"]]) * 1e-3
+    assert np.max(np.abs(est[:4] / truth[:4] - 1)) < 0.03
+    assert data["k_c"] == pytest.approx(k_c)
+    # the disturbance file feeds `fineseek design`
+    design = tmp_path / "design.json"
+    cfg = tmp_path / "design.toml"
+    cfg.write_text("[synthesis]\nimplementable = true\n")
+    img = tmp_path / "coefficients.img"
+    assert run_cli("design", "--config", cfg, "--disturbance", out, "--out", design,
+                   "--image", img) == 0
+    assert json.loads(design.read_text())["controller"]["robust_gamma_worst"] < 1
+    # the image goes onto the board's RAM page and survives the seek test there
+    assert run_cli("flash", img, "--ram-only", "--fast") == 0
+
+
+def test_seek_command_scores_the_factory_controller(capsys):
+    code = run_cli("seek", "--fast", "--json")
+    data = json.loads(capsys.readouterr().out)
+    assert code == (0 if data["pass"] else 1)
+    assert data["tracks"] == 200
+    assert data["max_error_mm_s"] > 0 and data["residual_mm_s"] > 0
+
+
+# -- bad input ------------------------------------------------------------------------------
+def _one_line(err: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("fineseek: error:")]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def test_missing_config_is_a_usage_error(tmp_path, capsys):
+    assert run_cli("run", "--fast", "--config", tmp_path / "nope.toml",
+                   "--out", tmp_path / "r") == 2
+    assert "nope.toml" in _one_line(capsys.readouterr().err)
+    assert not (tmp_path / "r").exists()
+
+
+def test_bad_config_key_is_named(tmp_path, capsys):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[seek]\npeak_speed = 3\n")
+    assert run_cli("run", "--fast", "--config", cfg, "--out", tmp_path / "r") == 2
+    assert "peak_speed" in _one_line(capsys.readouterr().err)
+
+
+def test_corrupt_scenario_is_a_usage_error(tmp_path, capsys):
+    sc = tmp_path / "sc.toml"
+    sc.write_text("[disk]\nrpm = 'fast'\n")
+    assert run_cli("info", "--scenario", sc, "--fast") == 2
+    assert "rpm" in _one_line(capsys.readouterr().err)
+
+
+def test_board_that_does_not_answer_is_a_link_error(tmp_path, capsys):
+    """A TCP listener that never answers stands in for a dead serial board."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    port = server.getsockname()[1]
+    try:
+        code = run_cli("info", "--serial", f"socket://127.0.0.1:{port}", "--timeout", "0.2")
+    finally:
+        server.close()
+    assert code == 3
+    assert "CONNECT" in _one_line(capsys.readouterr().err)
+
+
+def test_corrupt_capture_file_is_a_usage_error(tmp_path, capsys):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    out = tmp_path / "d.json"
+    assert run_cli("estimate", bad, "--k-c", "1.6", "--out", out) == 2
+    assert "bad.mcap" in _one_line(capsys.readouterr().err)
+    assert not out.exists()
+
+
+def test_infeasible_design_fails_the_check_and_flashes_nothing(tmp_path, capsys):
+    """A tolerance no loop on this board can meet: exit 1, the run stops before the flash,
+    and the summary says why."""
+    cfg = tmp_path / "tight.toml"
+    cfg.write_text("[requirements]\ntolerance_mm_s = 0.01\n")
+    out = tmp_path / "r"
+    assert run_cli("run", "--fast", "--config", cfg, "--out", out) == 1
+    err = capsys.readouterr()
+    s = read_summary(out / "summary.json")
+    assert s["outcome"] == "FAIL"
+    assert s["flash"] is None and s["seek"] is None
+    assert not (out / "coefficients.img").exists()
+    assert (out / "report.html").is_file()
+    assert "FAIL" in err.out
+
+
+def test_ctrl_c_aborts_cleanly_and_keeps_the_files_consistent(tmp_path):
+    out = tmp_path / "r"
+    proc = spawn("run", "--out", out)          # realistic timing: slow enough to interrupt
+    deadline = time.monotonic() + 60
+    while not (out / "session.mcap").exists() and not list(out.glob(".session.mcap.*")):
+        assert time.monotonic() < deadline and proc.poll() is None, proc.stderr.read()
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    s = read_summary(out / "summary.json")
+    assert s["outcome"] == "ABORTED"
+    assert not list(out.rglob("*.part")), "a temporary file was left behind"
+    read_recording(out / "session.mcap")           # complete and readable
