@@ -17,9 +17,10 @@ from bench.flashing import flash, read_state, rollback
 from protocol import XcpError, image
 from protocol.constants import Command
 from protocol.dsp_format import FixedPointController
+from protocol.master import Timeouts
 from protocol.memory_map import Channel, ControllerSource, Mode
 
-from .faults import Rig, board_seek_test, capture
+from .faults import FAST_TIMEOUTS, Rig, board_seek_test, capture
 
 BANKS = {ControllerSource.BANK_A: "FLASH_A", ControllerSource.BANK_B: "FLASH_B"}
 
@@ -85,8 +86,10 @@ def flash_trial(transport: str, seed: int) -> Trial:
         old = scaled_image(rig.firmware, 1.1)
         new = scaled_image(rig.firmware, 1.0 + 0.01 * (seed % 20 + 2))
         rig.faults(False)
-        rig.master.connect()
+        rig.master.timeouts = Timeouts()            # set-up on a clean link, the standard's
+        rig.master.connect()                        # timeouts (the host may be loaded)
         flash(rig.master, old, board_seek_test())
+        rig.master.timeouts = FAST_TIMEOUTS
         rig.faults(True)
         error = ""
         try:
