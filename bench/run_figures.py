@@ -81,14 +81,14 @@ def _seek(ctx, out) -> None:
     plots.plot_seek(out / "seek.png", score.time_s, score.velocity_m_s, score.reference_m_s,
                     tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
                     error_m_s=score.error_m_s,
-                    window_s=(end, float(score.time_s[-1])))
+                    window_s=(end, end + plan.arrival_s))
     paper = ctx.state.get("paper_seek")
     if paper is not None and len(paper.time_s) == len(score.time_s):
         plots.plot_seek_comparison(
             out / "seek_comparison.png", score.time_s,
             {"designed controller": score.error_m_s, "paper's controller (16)": paper.error_m_s},
             tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
-            window_s=(end, float(score.time_s[-1])))
+            window_s=(end, end + plan.arrival_s))
 
 
 FIGURES = (_adjust, _disturbance, _reference, _design, _seek)

@@ -133,10 +133,10 @@ def _numbers(n: int) -> Checker:
 
 
 def _crossovers(v: Any) -> str | None:
-    expected = "a frequency > 0 or an ascending list of them"
+    expected = "a frequency > 0 or an ascending list of them (empty: no gain crossover)"
     if _is_number(v):
         return None if v > 0 else expected
-    if not isinstance(v, list) or not v or not all(_is_number(x) and x > 0 for x in v):
+    if not isinstance(v, list) or not all(_is_number(x) and x > 0 for x in v):
         return expected
     return None if all(a < b for a, b in zip(v, v[1:], strict=False)) else expected
 

@@ -321,8 +321,10 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError as exc:
         raise ConfigError(f"design configuration not found: {path}") from exc
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"design configuration {path}: cannot read: {exc}") from exc
 
 
 def _merge(base: dict[str, Any], override: dict[str, Any], source: str) -> dict[str, Any]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -31,12 +32,32 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _load_disturbance(path: Path) -> dict:
     try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise UsageError(f"cannot read disturbance file {path}: {exc}") from exc
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"cannot read disturbance file {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"disturbance file {path}: expected a JSON object")
     for key in ("frequency_hz", "amplitude_m_s"):
         if key not in data:
             raise UsageError(f"disturbance file {path} lacks '{key}'")
+        values = data[key]
+        if not (isinstance(values, list) and values and all(
+                isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                for v in values)):
+            raise UsageError(f"disturbance file {path}: '{key}' must be a non-empty list of "
+                             "finite numbers")
+    if len(data["frequency_hz"]) != len(data["amplitude_m_s"]):
+        raise UsageError(f"disturbance file {path}: frequency_hz and amplitude_m_s differ in "
+                         "length")
+    k_c = data.get("k_c", 1.0)
+    if not (isinstance(k_c, int | float) and not isinstance(k_c, bool) and k_c > 0
+            and math.isfinite(k_c)):
+        raise UsageError(f"disturbance file {path}: k_c must be a positive number")
+    ref = data.get("reference_m_s")
+    if ref is not None and not (isinstance(ref, list) and len(ref) == len(data["frequency_hz"])
+                                and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                        and math.isfinite(v) for v in ref)):
+        raise UsageError(f"disturbance file {path}: reference_m_s must match frequency_hz")
     return data
 
 

@@ -67,9 +67,10 @@ def _print_summary(result, out: Path) -> None:
     c = s.get("controller")
     if c:
         xo = c["crossover_hz"]
-        xo = xo[-1] if isinstance(xo, list) and xo else xo
+        xo = (xo[-1] if xo else None) if isinstance(xo, list) else xo
+        xo_text = f"crossover {xo:.0f} Hz" if xo else "no gain crossover"
         lines.append(f"  controller       order {c['order']}, gamma {c['gamma']:.3f}, worst "
-                     f"||WS|| {c['robust_gamma_worst']:.3f}, crossover {xo:.0f} Hz")
+                     f"||WS|| {c['robust_gamma_worst']:.3f}, {xo_text}")
     f = s.get("flash")
     if f:
         lines.append(f"  flash            bank {'AB'[f['bank'] - 1] if f['bank'] else 'RAM'}, "

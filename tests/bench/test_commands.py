@@ -129,12 +129,13 @@ def test_corrupt_capture_file_is_a_usage_error(tmp_path, capsys):
 
 
 def test_infeasible_design_fails_the_check_and_flashes_nothing(tmp_path, capsys):
-    """A tolerance no loop on this board can meet: exit 1, the run stops before the flash,
-    and the summary says why."""
+    """A weight no loop can meet (|W(0)| = 2, while the plant's zero at s = 0 forces
+    S(0) = 1, so ||W S|| >= 2): exit 1, the run stops before the flash, and the summary says
+    why."""
     cfg = tmp_path / "tight.toml"
-    cfg.write_text("[requirements]\ntolerance_mm_s = 0.01\n")
+    cfg.write_text("[weight]\nnum = [2000.0]\nden = [1.0, 1000.0]\n")
     out = tmp_path / "r"
-    assert run_cli("run", "--fast", "--config", cfg, "--out", out) == 1
+    assert run_cli("run", "--fast", "--config", cfg, "--weight-from-config", "--out", out) == 1
     err = capsys.readouterr()
     s = read_summary(out / "summary.json")
     assert s["outcome"] == "FAIL"

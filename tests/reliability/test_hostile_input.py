@@ -13,14 +13,8 @@ from hypothesis import strategies as st
 
 from .hostile import TARGETS, mutate, seeds
 
-# decoders that let a raw UnicodeDecodeError/TypeError escape (reported to their owners)
-KNOWN = {
-    "design_toml": "design.config.DesignConfig.load: invalid UTF-8 raises UnicodeDecodeError, "
-                   "not ConfigError",
-    "disturbance_json": "bench/commands/design.py _load_disturbance: invalid UTF-8 "
-                        "(UnicodeDecodeError) or a non-object JSON (TypeError) is not a "
-                        "UsageError",
-}
+# decoders that let an untyped error escape (none now; kept for a reported regression)
+KNOWN: dict[str, str] = {}
 
 
 def _cases(name: str):
