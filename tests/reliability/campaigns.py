@@ -61,7 +61,7 @@ def rig_faults(transport: str) -> dict:
 
 def capture_trial(transport: str, seed: int, samples: int = 2000) -> Trial:
     """A capture under link faults, compared with the board's own buffer (bit-exact)."""
-    with Rig(transport, seed=seed, **rig_faults(transport)) as rig:
+    with Rig(transport, seed=seed, timeouts=FAST_TIMEOUTS, **rig_faults(transport)) as rig:
         try:
             rig.master.connect()
             codes = capture(rig.master, Mode.REGULATE, samples, int(Channel.VM | Channel.UF),
@@ -182,12 +182,14 @@ def power_cut_trial(transport: str, index: int, how: str = "after") -> CutOutcom
             return None
 
         rig.power.arm(plan)
+        rig.master.timeouts = FAST_TIMEOUTS          # the cut costs milliseconds, not seconds
         error = ""
         try:
             flash(rig.master, new, board_seek_test())
         except (XcpError, BenchError) as exc:
             error = f"{type(exc).__name__}: {exc}"
         rig.power.disarm()
+        rig.master.timeouts = Timeouts()
         assert rig.power.cuts == 1, f"cut point {index} never reached"
         # the board boots a CRC-valid controller, the old or the new one
         src, ref = running_image(rig.firmware)

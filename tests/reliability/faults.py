@@ -213,13 +213,15 @@ class Rig:
     line_noise : dict, optional
         :class:`LineNoise` parameters for both directions of a serial line.
     seed : int
-    timeouts : Timeouts
+    timeouts : Timeouts, optional
+        The master's (default: the standard's; the trials switch to :data:`FAST_TIMEOUTS`
+        while faults or power cuts are on, so that each costs milliseconds).
     """
 
     def __init__(self, transport: str = "canfd", firmware: Firmware | None = None,
                  master_faults: dict | None = None, slave_faults: dict | None = None,
                  line_noise: dict | None = None, seed: int = 0,
-                 timeouts: Timeouts = FAST_TIMEOUTS) -> None:
+                 timeouts: Timeouts | None = None) -> None:
         self.kind = transport
         self.firmware = firmware or Firmware()
         self.power = PowerCutSlave(self.firmware, "sxi" if transport == "sxi" else transport)
@@ -241,7 +243,8 @@ class Rig:
         self.master_faults = LinkFaults(master_t, seed * 2 + 1, **(master_faults or {}))
         self.slave_faults = LinkFaults(slave_t, seed * 2 + 2, **(slave_faults or {}))
         self.server = SlaveServer(self.slave_faults, self.power, name="rig-board").start()
-        self.master = Master(self.master_faults, memory_map=BOARD_MAP, timeouts=timeouts)
+        self.master = Master(self.master_faults, memory_map=BOARD_MAP,
+                             timeouts=timeouts or Timeouts())
 
     def faults(self, enabled: bool) -> None:
         """Switch every injector on or off (off also drops the packets still held back: the
