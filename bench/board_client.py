@@ -178,6 +178,23 @@ class BoardClient:
         self.capture_timeout_s = capture_timeout_s
         self._identity: BoardIdentity | None = None
 
+    # -- reading -----------------------------------------------------------------------------
+    def read_volatile(self, name: str) -> Any:
+        """Read a status item that the board may change at any moment (a capture's status,
+        counters): two unverified reads that agree. A checksum over a value that changes
+        between the upload and BUILD_CHECKSUM cannot verify it; two identical reads in a row
+        can, against a corrupted frame, while a real change only costs another pair."""
+        from protocol.memory_map import BOARD_MAP
+
+        item = self.master.memory_map.item(name) if self.master.memory_map else \
+            BOARD_MAP.item(name)
+        for _ in range(8):
+            a = self.master.upload(item.address, item.size, verify=False)
+            b = self.master.upload(item.address, item.size, verify=False)
+            if a == b:
+                return item.decode(a)
+        raise LinkError(f"{name} does not read back the same twice in a row")
+
     # -- identification --------------------------------------------------------------------
     def identify(self) -> BoardIdentity:
         """Read the identification block (cached for the session)."""
@@ -209,7 +226,7 @@ class BoardClient:
 
         names = ["capture_status", "capture_error", "controller_source", "boot_source",
                  "capture_count", "controller_crc", "boot_count", "board_time"]
-        values = {n: self.master.read(n) for n in names}
+        values = {n: self.read_volatile(n) for n in names}
         values["controller_source"] = ControllerSource(values["controller_source"]).name
         values["boot_source"] = ControllerSource(values["boot_source"]).name
         values["capture_status"] = str(Status(values["capture_status"]))
@@ -383,20 +400,20 @@ class BoardClient:
                       capture_samples=int(samples), capture_delay=int(delay_ticks))
         for name, value in writes.items():
             m.write(name, value)
-        count0 = int(m.read("capture_count"))
+        count0 = int(self.read_volatile("capture_count"))
         m.write("capture_control", int(Control.START))
         board_s = (delay_ticks + samples * decimation) / ident.loop_rate_hz
         deadline = time.monotonic() + board_s + self.capture_timeout_s
         poll = min(0.05, max(0.002, board_s / 20))
         while True:
-            st = Status(int(m.read("capture_status")))
+            st = Status(int(self.read_volatile("capture_status")))
             if st & Status.ERROR:
                 from protocol.memory_map import CaptureError
 
                 err = CaptureError(int(m.read("capture_error"))).name
                 raise LinkError(f"capture failed on the board: {err}")
             if st & Status.DONE and not st & Status.BUSY and \
-                    int(m.read("capture_count")) > count0:
+                    int(self.read_volatile("capture_count")) > count0:
                 break
             if time.monotonic() > deadline:
                 limit = board_s + self.capture_timeout_s

@@ -114,3 +114,26 @@ def test_harsh_disk_passes_with_a_higher_gain_loop_where_the_paper_controller_do
     assert paper["data"]["max_error_mm_s"] > 3 * s["seek"]["max_error_mm_s"]
     assert paper["data"]["max_error_mm_s"] > 1 / 3
     assert (out / "figures" / "seek_comparison.png").is_file()
+
+
+def test_the_same_run_against_a_board_in_its_own_process_over_a_pty(tmp_path):
+    """`fineseek emulate --serial pty` as a separate process, the bench on the pty it names:
+    the path a real serial board takes."""
+    import signal
+
+    from .conftest import spawn
+
+    board = spawn("emulate", "--serial", "pty", "--fast")
+    try:
+        line = board.stdout.readline()
+        assert line.startswith("endpoint: --serial "), board.stderr.read()
+        path = line.split()[-1]
+        out = tmp_path / "pty"
+        assert run_cli("run", "--serial", path, "--out", out) == 0
+        s = read_summary(out / "summary.json")
+        assert s["gain_adjustment"]["k_c"] == pytest.approx(TRUE_RATIO, rel=0.01)
+        assert s["flash"]["verified"] is True and s["seek"]["pass"] is True
+        assert s["scenario"] == "hardware"
+    finally:
+        board.send_signal(signal.SIGTERM)
+        assert board.wait(20) == 0
