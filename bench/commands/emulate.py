@@ -40,18 +40,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _scenario(path: str | None):
-    from emulator.errors import ScenarioError
-    from emulator.scenario import Scenario
-
-    if path is None:
-        return Scenario.default()
-    try:
-        return Scenario.load(path)
-    except (ScenarioError, OSError) as exc:
-        raise UsageError(f"scenario {path}: {exc}") from None
-
-
 def _start(args: argparse.Namespace, scenario):
     """Start the board; returns (board, endpoint, resources to close)."""
     from emulator.board import serve_can_board, serve_serial_board
@@ -95,7 +83,9 @@ def _start(args: argparse.Namespace, scenario):
 
 
 def run(args: argparse.Namespace) -> int:
-    scenario = _scenario(args.scenario)
+    from bench.connection import load_scenario
+
+    scenario = load_scenario(args.scenario)
     stop = threading.Event()
 
     def on_signal(signum, _frame):

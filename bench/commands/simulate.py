@@ -87,13 +87,11 @@ def _print_summary(s: dict[str, Any], out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.connection import load_scenario
     from bench.recording import Recording
-    from emulator import EmulatorError, Scenario, ScenarioError, simulate
+    from emulator import EmulatorError, simulate
 
-    try:
-        sc = Scenario.load(args.scenario) if args.scenario else Scenario.default()
-    except ScenarioError as exc:
-        raise UsageError(str(exc)) from None
+    sc = load_scenario(args.scenario)
     if not args.seconds > 0:
         raise UsageError(f"--seconds must be > 0, got {args.seconds}")
     kwargs: dict[str, Any] = {}
