@@ -10,7 +10,8 @@ from __future__ import annotations
 import logging
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -21,6 +22,22 @@ from bench.errors import LinkError, UsageError
 log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], None]
+
+
+@contextmanager
+def restoring(undo: Callable[[], None], what: str) -> Iterator[None]:
+    """Run ``undo`` when the block ends. After an exception (a link fault, Ctrl-C) ``undo`` is
+    still tried, but a failure of it is logged, never raised: the original exception is what
+    the operator must see."""
+    try:
+        yield
+    except BaseException:
+        try:
+            undo()
+        except Exception as exc:  # the link may be what failed; keep the first error
+            log.warning("could not %s after the interruption: %s", what, exc)
+        raise
+    undo()
 
 CHANNELS = ("vm", "uf", "vr", "inj")
 MODES = ("idle", "regulate", "seek", "inject", "openloop")
@@ -254,13 +271,12 @@ class BoardClient:
         if page is None:
             page = m.get_cal_page(CalPageMode.ECU, seg.cal_segment)
         xcp_page = m.get_cal_page(CalPageMode.XCP, seg.cal_segment)
-        if xcp_page != page:
-            m.set_cal_page(CalPageMode.XCP, seg.cal_segment, page)
-        try:
+        if xcp_page == page:
             return m.verified_upload(seg.address, image.image_size(fmt))
-        finally:
-            if xcp_page != page:
-                m.set_cal_page(CalPageMode.XCP, seg.cal_segment, xcp_page)
+        m.set_cal_page(CalPageMode.XCP, seg.cal_segment, page)
+        with restoring(lambda: m.set_cal_page(CalPageMode.XCP, seg.cal_segment, xcp_page),
+                       "restore the XCP calibration page"):
+            return m.verified_upload(seg.address, image.image_size(fmt))
 
     def running_controller(self) -> RunningController:
         """Read the controller the loop runs back from the board and decode it (never

@@ -22,6 +22,7 @@ import numpy as np
 
 from bench import progress
 from bench import workflow as wf
+from bench.board_client import restoring
 from bench.errors import CheckFailed
 from bench.steps import Measurement, RunContext, step
 
@@ -246,11 +247,9 @@ def paper_controller(ctx: RunContext) -> None:
     board = _board(ctx)
     plan = _plan(ctx)
     board.load_working_image(data)
-    try:
+    with restoring(board.restore_reference_page, "restore the reference page"):
         score, _ = wf.seek_test(board, plan.seek, rpm=plan.estimate.target_rpm,
                                 rec=_rec(ctx), name="seek_paper16")
-    finally:
-        board.restore_reference_page()
     ctx.state["paper_seek"] = score
     ctx.event("calibration", f"paper's controller (16): residual {score.residual_m_s * MM:.3f} "
               f"mm/s, track-following error {score.max_error_m_s * MM:.3f} mm/s",

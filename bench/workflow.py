@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from bench import progress
-from bench.board_client import BoardCapture, BoardClient
+from bench.board_client import BoardCapture, BoardClient, restoring
 from bench.plan import AdjustPlan, EstimatePlan
 from bench.seek_test import SeekPlan, SeekScore, follow_samples, score_seek, seek_samples
 
@@ -107,12 +107,10 @@ def run_gain_adjustment(board: BoardClient, cfg, plan: AdjustPlan,
         return measure_response(cap.si("vm"), cap.si("inj"), cap.rate_hz, inj.freq_hz,
                                 rotation_hz)
 
-    try:
+    with restoring(lambda: board.set_gain_register(g0), "restore the gain register"):
         result = adjust_gain(measure, GainAdjustment.from_loop(nominal, inj.freq_hz,
                                                                plan.tolerance_deg),
                              max_iterations=plan.max_iterations)
-    finally:
-        board.set_gain_register(g0)
     return AdjustOutcome(result, inj, g0, captures)
 
 

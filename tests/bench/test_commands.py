@@ -154,9 +154,9 @@ def test_ctrl_c_aborts_cleanly_and_keeps_the_files_consistent(tmp_path):
         time.sleep(0.1)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
+    stdout, err = proc.communicate(timeout=60)
     s = read_summary(out / "summary.json")
+    assert proc.returncode == 130, (stdout, err, s["error"])
     assert s["outcome"] == "ABORTED"
     assert not list(out.rglob("*.part")), "a temporary file was left behind"
     read_recording(out / "session.mcap")           # complete and readable
