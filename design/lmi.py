@@ -23,6 +23,7 @@ Everything here works on an already scaled generalized plant; no units.
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -128,10 +129,16 @@ def _build(mats: dict, perf: np.ndarray, strictly_proper: bool, eps: float, boun
 
 
 def _run(prob: cp.Problem, v: dict, nu: int, ny: int) -> LmiSolution:
-    try:
-        prob.solve(solver=cp.CLARABEL)
-    except cp.error.SolverError as exc:
-        raise InfeasibleError(f"clarabel failed on the synthesis LMI: {exc}") from exc
+    # cvxpy warns "Solution may be inaccurate" for OPTIMAL_INACCURATE; the status is kept and
+    # every recovered controller is verified independently, so the warning goes to the log
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            prob.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as exc:
+            raise InfeasibleError(f"clarabel failed on the synthesis LMI: {exc}") from exc
+    for w in caught:
+        log.debug("cvxpy: %s", w.message)
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or v["g"].value is None:
         raise InfeasibleError(f"synthesis LMI is {prob.status}")
     Nv = np.zeros((nu, ny)) if v["Nh"] is None else np.asarray(v["Nh"].value)

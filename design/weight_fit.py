@@ -77,7 +77,8 @@ def weight_objective(weight: control.LTI, f_lo_hz: float, f_hi_hz: float,
 
 
 def _objective(theta: np.ndarray, n: int, w: np.ndarray) -> float:
-    return float(np.mean(0.5 * np.log(np.exp(2 * _log_mag(theta, n, w)) + EPS**2)))
+    # 0.5 ln(|W|^2 + eps^2) without overflowing exp for the optimizer's wild trial points
+    return float(np.mean(0.5 * np.logaddexp(2 * _log_mag(theta, n, w), 2 * np.log(EPS))))
 
 
 def objective_band(req: LoopGainRequirement) -> tuple[float, float]:
