@@ -157,3 +157,33 @@ def simulate_seek(plant: control.LTI, controller: QuantizedController, reference
     log.info("seek: max error %.3f mm/s, residual %.3f mm/s, peak current %.3f A",
              res.max_error_m_s * 1e3, res.residual_m_s * 1e3, res.peak_current_a)
     return res
+
+
+def seek_plant(plant, k_c: float = 1.0, sled_time_constant_s: float = 0.0) -> control.LTI:
+    """``K_v V_f P_f`` during a fine seek, with the sled's lens-shift compensation.
+
+    The coarse motor follows the lens shift ``q_r`` with rate ``r = 1/tau``; spring and damper
+    act on the shift, so the actuator's velocity response becomes
+    ``k (s + r) / (s^2 + (alpha + r) s + beta)`` (``r = 0``: eq. (1)). This is the plant a seek
+    sees on a drive whose stepping motor takes the lens shift (the paper's Fig. 2; the
+    emulator's ``[seek] sled_time_constant_ms``).
+
+    Parameters
+    ----------
+    plant : design.plant.Plant
+        The designer's plant (nominal actuator, K_v, driver cut-off).
+    k_c : float
+        Compensated gain from the gain adjustment (scales the nominal k).
+    sled_time_constant_s : float
+        The sled's following time constant, s (0: no compensation).
+    """
+    if sled_time_constant_s < 0:
+        raise DesignError("sled time constant must be >= 0 s")
+    a = plant.scaled(k_c).nominal if k_c != 1.0 else plant.nominal
+    r = 1.0 / sled_time_constant_s if sled_time_constant_s > 0 else 0.0
+    act = control.tf([a.k, a.k * r], [1.0, a.alpha + r, a.beta])
+    g = plant.kv * act
+    if plant.driver_cutoff_hz:
+        wc = 2 * np.pi * plant.driver_cutoff_hz
+        g = g * control.tf([wc], [1.0, wc])
+    return g

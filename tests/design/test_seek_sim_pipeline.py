@@ -78,3 +78,46 @@ def test_design_cli_writes_the_documented_json(tmp_path):
     h_code = h[0] * data["discrete"]["gain"] / 2**16
     h_phys = np.polyval(c["num"], 2j * np.pi * f) / np.polyval(c["den"], 2j * np.pi * f)
     assert abs(h_code / (h_phys * FMT.code_per_phys) - 1) < 1e-3
+
+
+def test_harsh_disk_designed_by_the_pipeline_seeks_within_the_tolerance():
+    """12X, 10 um eccentricity (7.54 mm/s at the fundamental): the pipeline's controller, on
+    the gain-adjusted plant with the sled's lens-shift compensation (what the seek test on the
+    board sees), arrives within the 1.0 mm/s tolerance and follows the track within v_emx at
+    every harmonic; the paper's controller (16) on the same disk does not."""
+    from design.config import DesignConfig
+    from design.estimation import Harmonics, fit_sinusoids
+    from design.pipeline import run_design, weight_from_disturbance
+    from design.seek_sim import harmonic_disturbance, seek_plant
+
+    cfg = DesignConfig.default()
+    k_c = 1.6
+    amps = np.array([7.54, 0.53, 0.37, 0.28, 0.22, 0.19, 0.16, 0.14]) * 1e-3
+    f = 120.0 * np.arange(1, 9)
+    result = run_design(cfg, weight=weight_from_disturbance(cfg, f, amps), k_c=k_c)
+    rate = FMT.loop_rate_hz
+    prof = raised_cosine_profile(200, 0.74e-6, 0.015, rate)
+    h = Harmonics(np.arange(1, 9), f, amps, np.random.default_rng(0).uniform(0, 6.28, 8))
+    lead = 0.05
+    vd = harmonic_disturbance(h, int(lead * rate) + prof.size + int(1e-3 * rate), rate)
+    plant = seek_plant(cfg.plant, k_c, sled_time_constant_s=1e-3)
+    paper = realize(*_paper_zpk(), FMT).controller
+
+    def follow_error(res):
+        # four whole rotations of track-following before the seek, after the loop settled
+        win = res.error_m_s[int(lead * rate) - int(4 * rate / 120.0):int(lead * rate)]
+        ph, _ = fit_sinusoids(win, rate, f)
+        return np.abs(ph)
+
+    ours = simulate_seek(plant, result.realization.controller, prof, vd, 0.5, 2.5,
+                         arrival_s=1e-3, lead_s=lead)
+    theirs = simulate_seek(plant, paper, prof, vd, 0.5, 2.5, arrival_s=1e-3, lead_s=lead)
+    assert ours.residual_m_s <= 1.0e-3
+    assert np.max(follow_error(ours)) <= cfg.v_emx_m_s
+    assert ours.peak_current_a < 0.5
+    assert follow_error(theirs)[0] > 3 * cfg.v_emx_m_s          # ~1.2 mm/s left at 120 Hz
+
+
+def _paper_zpk():
+    d = tustin(PAPER_C, FMT.loop_rate_hz, prewarp_hz=350.0)
+    return d.zeros, d.poles, d.gain
