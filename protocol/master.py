@@ -85,6 +85,12 @@ Progress = Callable[[int, int], None]
 # Error codes after which repeating an idempotent exchange can succeed: a frame of a block
 # was lost or duplicated (sequence), or arrived truncated (syntax).
 _TRANSIENT = {ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX}
+_KNOWN_CODES = {int(c) for c in ErrorCode}
+# Answers no repeat can change: the request itself is refused (or the board stays busy).
+_PERMANENT = {ErrorCode.ERR_CMD_BUSY, ErrorCode.ERR_CMD_UNKNOWN, ErrorCode.ERR_ACCESS_DENIED,
+              ErrorCode.ERR_ACCESS_LOCKED, ErrorCode.ERR_WRITE_PROTECTED,
+              ErrorCode.ERR_PAGE_NOT_VALID, ErrorCode.ERR_MODE_NOT_VALID,
+              ErrorCode.ERR_SEGMENT_NOT_VALID, ErrorCode.ERR_PGM_ACTIVE}
 
 
 @dataclass(frozen=True)
@@ -254,7 +260,18 @@ class Master:
                         time.sleep(min(0.01, busy_until - now))
                         continue
                     raise
-                if not (idempotent and exc.code in _TRANSIENT and attempt < self.retries):
+                transient = (
+                    exc.code in _TRANSIENT
+                    # an error code the standard does not define: a damaged (padded) frame
+                    or exc.code not in _KNOWN_CODES
+                    # the answer to an earlier SYNCH (recovery), delayed or duplicated
+                    or (exc.code == ErrorCode.ERR_CMD_SYNCH
+                        and steps[-1].command != Command.SYNCH)
+                    # the SET_MTA this exchange starts with may have been cut short or lost,
+                    # leaving the slave's MTA elsewhere; the repeat sends it again
+                    or (exc.code == ErrorCode.ERR_OUT_OF_RANGE
+                        and steps[0].command == Command.SET_MTA))
+                if not (idempotent and transient and attempt < self.retries):
                     raise
                 reason: XcpError = exc
             except (XcpTimeoutError, XcpPacketError) as exc:
@@ -483,8 +500,10 @@ class Master:
         for chunk in chunks:
             skip = chunk.steps[0].command == Command.SET_MTA and mta == chunk.address
             mta = None
-            decode = (lambda r, c=chunk: self.core.upload_data(c, r)) if collect else None
-            result = self._exchange(chunk.steps, idempotent, skip, decode)
+            if collect:
+                result = self._upload_chunk(chunk, skip)
+            else:
+                result = self._exchange(chunk.steps, idempotent, skip, None)
             if chunk.steps[-1].command != Command.SHORT_UPLOAD:
                 mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
             if collect:
@@ -493,6 +512,26 @@ class Master:
             if progress is not None:
                 progress(done, total)
         return bytes(out)
+
+    def _upload_chunk(self, chunk: Chunk, skip: bool) -> bytes:
+        """One upload block, repeated as :meth:`_exchange` does; if it still fails on a lossy
+        link (timeouts, stale or truncated packets, transient errors), it is split in two and
+        each half gets the full repeat budget, down to single packets. A single packet that
+        fails all its repeats ends the transfer with its error, so a dead link is reported
+        after at most log2(block) levels of repeats, not one per packet."""
+        try:
+            return self._exchange(chunk.steps, True, skip,
+                                  lambda r: self.core.upload_data(chunk, r))
+        except (XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
+            if isinstance(exc, XcpResponseError) and exc.code not in _TRANSIENT:
+                raise
+            halves = self.core.split_upload(chunk)
+            if not halves or not self.core.connected:
+                raise
+            self.stats["splits"] = self.stats.get("splits", 0) + 1
+            log.warning("upload block 0x%08X+%d failed (%s); retrying it in halves",
+                        chunk.address, chunk.length, exc)
+            return b"".join(self._upload_chunk(half, False) for half in halves)
 
     def upload(
         self, address: int, n: int, progress: Progress | None = None, verify: bool = True
@@ -506,19 +545,53 @@ class Master:
         end-to-end check turns that into a repeat or a clear error instead of wrong data.
         """
         self._require_connected()
-        bulk = n > 0
-        for attempt in range(2):
-            data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n, True)
-            if not (verify and bulk):
+        try:
+            data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n,
+                                    True)
+            if not (verify and n > 0):
                 return data
-            try:
-                self._verify(address, data)
-                return data
-            except XcpVerifyError:
-                if attempt:
-                    raise
-                log.warning("upload 0x%08X+%d failed verification; repeating", address, n)
-        raise AssertionError("unreachable")
+            self._verify(address, data)
+            return data
+        except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
+            if not (verify and n > 0) or not self.core.connected or (
+                    isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+                raise
+            log.warning("upload 0x%08X+%d failed (%s); repeating it block by block",
+                        address, n, exc)
+        data = self._careful_upload(address, n, progress)
+        self._verify(address, data)
+        return data
+
+    #: careful mode: packets per verified block, and attempts per block
+    CAREFUL_BLOCK_PACKETS = 4
+    CAREFUL_ATTEMPTS = 8
+
+    def _careful_upload(self, address: int, n: int, progress: Progress | None) -> bytes:
+        """The repeat after a failed end-to-end check: small blocks, each checked with its
+        own BUILD_CHECKSUM and repeated on its own, so one bad frame costs a block, not the
+        transfer. Slower (three exchanges per few packets); used only when the fast path
+        failed, i.e. on a link that loses, duplicates or delays frames."""
+        room = self.max_cto - 1
+        size = max(room, self.CAREFUL_BLOCK_PACKETS * room)
+        out = bytearray()
+        for start in range(0, n, size):
+            length = min(size, n - start)
+            for attempt in range(self.CAREFUL_ATTEMPTS):
+                try:
+                    part = b"".join(self._upload_chunk(chunk, False) for chunk in
+                                    self.core.upload_chunks(address + start, length))
+                    self._verify(address + start, part)
+                    break
+                except (XcpVerifyError, XcpTimeoutError, XcpPacketError,
+                        XcpResponseError) as exc:
+                    if attempt == self.CAREFUL_ATTEMPTS - 1 or not self.core.connected or (
+                            isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+                        raise
+                    log.debug("careful upload 0x%08X+%d: %s", address + start, length, exc)
+            out += part
+            if progress is not None:
+                progress(len(out), n)
+        return bytes(out)
 
     def download(
         self,

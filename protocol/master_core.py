@@ -145,6 +145,24 @@ class MasterCore:
             chunks.append(Chunk(address + start, length, steps))
         return chunks
 
+    def split_upload(self, chunk: Chunk) -> list[Chunk]:
+        """Split an UPLOAD block into two smaller ones (whole packets each), or return ``[]``
+        when it is one packet already. Used to get through a lossy link: a block of n frames
+        survives a per-frame loss p only with (1 - p)^n."""
+        room = self.max_cto - 1
+        if chunk.steps[-1].command != Command.UPLOAD or chunk.length <= room:
+            return []
+        packets = -(-chunk.length // room)
+        first = (packets // 2) * room
+        out = []
+        for start, length in ((0, first), (first, chunk.length - first)):
+            steps = (
+                Step(Command.SET_MTA, (encode_set_mta(chunk.address + start),), 1),
+                Step(Command.UPLOAD, (encode(Command.UPLOAD, length),), -(-length // room)),
+            )
+            out.append(Chunk(chunk.address + start, length, steps))
+        return out
+
     def upload_data(self, chunk: Chunk, responses: list[bytes]) -> bytes:
         """Return the chunk's bytes from the responses to its last step (padding removed)."""
         room = self.max_cto - 1
