@@ -160,3 +160,25 @@ def test_ctrl_c_aborts_cleanly_and_keeps_the_files_consistent(tmp_path):
     assert s["outcome"] == "ABORTED"
     assert not list(out.rglob("*.part")), "a temporary file was left behind"
     read_recording(out / "session.mcap")           # complete and readable
+
+
+def test_a2l_command_writes_a_file_that_parses_back(tmp_path):
+    from protocol.a2l import read_a2l
+    from protocol.memory_map import BOARD_MAP
+
+    out = tmp_path / "board.a2l"
+    assert run_cli("a2l", "-o", out, "--can-ids", "0x7E0,0x7E8") == 0
+    objects = read_a2l(out.read_text())
+    for item in BOARD_MAP.items:
+        assert item.name in objects, item.name
+    assert "0x7E0" in out.read_text() or "0x7e0" in out.read_text().lower()
+
+
+def test_a2l_into_a_missing_folder_is_a_usage_error(tmp_path, capsys):
+    assert run_cli("a2l", "-o", tmp_path / "no" / "such" / "dir" / "board.a2l") == 2
+    _one_line(capsys.readouterr().err)
+
+
+def test_emulate_with_a_bad_can_spec_is_a_usage_error(capsys):
+    assert run_cli("emulate", "--can", "socketcan") == 2
+    assert "INTERFACE:CHANNEL" in _one_line(capsys.readouterr().err)
