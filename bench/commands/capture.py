@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "json", False):
         print(json.dumps(info, indent=2))
     else:
-        rms = ", ".join(f"{c} rms {cap.si(c).std() * (1e3 if c != 'uf' else 1e3):.4g} "
-                        f"{'mV' if c == 'uf' else 'mm/s'}" for c in cap.codes)
+        rms = ", ".join(f"{c} rms {cap.si(c).std() * 1e3:.4g} {'mV' if c == 'uf' else 'mm/s'}"
+                        for c in cap.codes)
         print(f"{cap.n_samples} samples at {cap.rate_hz:.0f} Hz ({rms}) -> {args.out}")
     return 0
