@@ -29,6 +29,11 @@ class XcpTimeoutError(XcpError):
     """No (complete) response arrived within the standard timeout, even after SYNCH recovery."""
 
 
+class XcpLinkLostError(XcpTimeoutError):
+    """The slave does not even answer SYNCH: the link is down or the slave disconnected.
+    Nothing is repeated after it."""
+
+
 class XcpResponseError(XcpError):
     """The slave answered a command with an XCP error packet (PID 0xFE).
 

@@ -46,6 +46,7 @@ from protocol.constants import (
 from protocol.errors import (
     XcpArgumentError,
     XcpError,
+    XcpLinkLostError,
     XcpPacketError,
     XcpResponseError,
     XcpTimeoutError,
@@ -213,11 +214,18 @@ class Master:
             responses.append(packet)
         return responses
 
+    #: SYNCH attempts before the link counts as lost (each waits up to t1)
+    SYNCH_ATTEMPTS = 4
+
     def _recover(self) -> None:
-        """Flush stale packets and resynchronize with SYNCH (the standard's pre-action)."""
+        """Flush stale packets and resynchronize with SYNCH (the standard's pre-action).
+
+        Raises :class:`XcpLinkLostError` after ``SYNCH_ATTEMPTS`` unanswered SYNCHs: on a
+        lossy link a SYNCH or its answer can be lost too, on a dead one waiting longer only
+        delays the error."""
         self.stats["synch"] += 1
         dropped = self.transport.flush()
-        for _ in range(2):
+        for _ in range(self.SYNCH_ATTEMPTS):
             log.debug("-> SYNCH (recovery, %d stale packets dropped)", dropped)
             self.transport.send(encode(Command.SYNCH))
             deadline = time.monotonic() + self.timeouts.t1
@@ -228,7 +236,7 @@ class Master:
                 if packet[:2] == bytes([PID_ERROR, ErrorCode.ERR_CMD_SYNCH]):
                     return
                 dropped += 1
-        raise XcpTimeoutError("the slave does not answer SYNCH: link lost or slave disconnected")
+        raise XcpLinkLostError("the slave does not answer SYNCH: link lost or slave disconnected")
 
     def _exchange(
         self,
@@ -523,7 +531,8 @@ class Master:
             return self._exchange(chunk.steps, True, skip,
                                   lambda r: self.core.upload_data(chunk, r))
         except (XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if isinstance(exc, XcpResponseError) and exc.code not in _TRANSIENT:
+            if isinstance(exc, XcpLinkLostError) or (
+                    isinstance(exc, XcpResponseError) and exc.code not in _TRANSIENT):
                 raise
             halves = self.core.split_upload(chunk)
             if not halves or not self.core.connected:
@@ -553,7 +562,8 @@ class Master:
             self._verify(address, data)
             return data
         except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if not (verify and n > 0) or not self.core.connected or (
+            if not (verify and n > 0) or not self.core.connected or isinstance(
+                    exc, XcpLinkLostError) or (
                     isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
                 raise
             log.warning("upload 0x%08X+%d failed (%s); repeating it block by block",
@@ -567,28 +577,35 @@ class Master:
     CAREFUL_ATTEMPTS = 8
 
     def _careful_upload(self, address: int, n: int, progress: Progress | None) -> bytes:
-        """The repeat after a failed end-to-end check: small blocks, each checked with its
-        own BUILD_CHECKSUM and repeated on its own, so one bad frame costs a block, not the
+        """The repeat after a failed fast upload: small blocks, each checked with its own
+        BUILD_CHECKSUM and repeated on its own, so one bad frame costs a block, not the
         transfer. Slower (three exchanges per few packets); used only when the fast path
-        failed, i.e. on a link that loses, duplicates or delays frames."""
+        failed, i.e. on a link that loses, duplicates or delays frames. It gives up after
+        ``CAREFUL_ATTEMPTS`` failures in a row, or at once when the link is lost."""
         room = self.max_cto - 1
         size = max(room, self.CAREFUL_BLOCK_PACKETS * room)
         out = bytearray()
-        for start in range(0, n, size):
+        failures = 0
+        start = 0
+        while start < n:
             length = min(size, n - start)
-            for attempt in range(self.CAREFUL_ATTEMPTS):
-                try:
-                    part = b"".join(self._upload_chunk(chunk, False) for chunk in
-                                    self.core.upload_chunks(address + start, length))
-                    self._verify(address + start, part)
-                    break
-                except (XcpVerifyError, XcpTimeoutError, XcpPacketError,
-                        XcpResponseError) as exc:
-                    if attempt == self.CAREFUL_ATTEMPTS - 1 or not self.core.connected or (
-                            isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
-                        raise
-                    log.debug("careful upload 0x%08X+%d: %s", address + start, length, exc)
+            try:
+                part = b"".join(
+                    self._exchange(chunk.steps, True, False,
+                                   lambda r, c=chunk: self.core.upload_data(c, r))
+                    for chunk in self.core.upload_chunks(address + start, length))
+                self._verify(address + start, part)
+            except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
+                failures += 1
+                if failures >= self.CAREFUL_ATTEMPTS or not self.core.connected or isinstance(
+                        exc, XcpLinkLostError) or (
+                        isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+                    raise
+                log.debug("careful upload 0x%08X+%d: %s", address + start, length, exc)
+                continue
+            failures = 0
             out += part
+            start += length
             if progress is not None:
                 progress(len(out), n)
         return bytes(out)
