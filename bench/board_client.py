@@ -13,11 +13,12 @@ import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from bench.errors import LinkError, UsageError
+
+if TYPE_CHECKING:  # numpy is imported by the commands that need it, not by `--help`
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -445,6 +446,8 @@ class BoardClient:
         buf = BOARD_MAP.item("capture_buffer")
         nbytes = 2 * samples * len(channels)
         raw = m.verified_upload(buf.address, nbytes, progress=progress)
+        import numpy as np
+
         words = np.frombuffer(raw, dtype="<i2")
         order = [c for c in CHANNELS if c in channels]
         codes = {c: words[i * samples:(i + 1) * samples].copy() for i, c in enumerate(order)}
