@@ -246,6 +246,16 @@ def paper_controller(ctx: RunContext) -> None:
     data = _image_of(ctx, real.controller)
     board = _board(ctx)
     plan = _plan(ctx)
+    # the board gets nothing the interlocks refuse, a published controller included: (16) was
+    # designed for the paper's drive, not necessarily this one
+    from bench.interlocks import InterlockError, run_interlocks
+
+    try:
+        run_interlocks(data, fmt, _cfg(ctx).plant.scaled(ctx.state["k_c"]),
+                       checks=("image", "stability"))
+    except InterlockError as exc:
+        ctx.event("calibration", f"paper's controller (16) not tried on this board: {exc}")
+        return
     board.load_working_image(data)
     with restoring(board.restore_reference_page, "restore the reference page"):
         score, _ = wf.seek_test(board, plan.seek, rpm=plan.estimate.target_rpm,
