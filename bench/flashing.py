@@ -546,9 +546,7 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
                   resumed=result.resumed, bank=target)
     run.start_programming()                   # PROGRAM_RESET needs PGM unlocked too
     if plan != "reset":
-        if plan == "program":
-            _program_bank(run, target, data)
-        _verify_bank(run, target, data)
+        _program_and_verify(run, target, data, erase=plan == "program")
         run.write_boot_record(target, (found.boot_sequence or 0) + 1)
     run.reset()
     result.final = _expect_running(run, target, crc, ident)
@@ -576,6 +574,32 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
                       f"bank {BANK_LETTER[old_bank]} (CRC 0x{old_crc:08X})")
 
 
+#: times the inactive bank is erased and programmed again after a link fault (it is the
+#: inactive one: erasing it again never touches what the board boots)
+PROGRAM_ATTEMPTS = 3
+
+
+def _program_and_verify(run: _Run, bank: int, data: bytes, erase: bool) -> None:
+    """Program (if ``erase``) and verify the inactive ``bank``; after a failed programming or
+    verification, unlock again and erase and program it anew, up to ``PROGRAM_ATTEMPTS``
+    times. PROGRAM is not idempotent (a lost frame leaves the sequence broken), but the whole
+    erase-program-verify of the inactive bank is."""
+    for attempt in range(1, PROGRAM_ATTEMPTS + 1):
+        try:
+            if erase:
+                _program_bank(run, bank, data)
+            _verify_bank(run, bank, data)
+            return
+        except FlashError as exc:
+            if attempt == PROGRAM_ATTEMPTS or exc.step not in ("program", "verify"):
+                raise
+            run.event("retry", f"{exc}; erasing and programming bank {BANK_LETTER[bank]} "
+                               f"again ({attempt + 1} of {PROGRAM_ATTEMPTS})",
+                      bank=bank, attempt=attempt + 1)
+            erase = True
+            run.start_programming()
+
+
 def _program_bank(run: _Run, bank: int, data: bytes) -> None:
     seg = run.master.memory_map.segment(_SEGMENT[bank])
     with run.step("program"):
@@ -590,7 +614,8 @@ def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
     host = zlib.crc32(data)
     with run.step("verify"):
         kind, board = run.master.build_checksum(seg.address, len(data))
-        back = run.master.upload(seg.address, len(data), verify=False)
+        back = run.master.upload(seg.address, len(data))   # verified: a faulty link must
+        # not make a good bank read back "differently"
     if kind != ChecksumType.XCP_CRC_32 or board != host:
         raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board checksum 0x{board:08X} "
                                    f"(type 0x{kind:02X}), host CRC-32 0x{host:08X}")
