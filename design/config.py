@@ -6,7 +6,7 @@ file needs to hold only what differs. Unknown tables, unknown keys and wrong typ
 :class:`~design.errors.ConfigError` naming the key.
 
 The tables ``[plant]``, ``[uncertainty]``, ``[weight]``, ``[requirements]``,
-``[implementation]`` and ``[synthesis]`` are validated here. The tables listed in
+``[implementation]``, ``[unmodelled]`` and ``[synthesis]`` are validated here. The tables listed in
 :data:`DELEGATED_SECTIONS` belong to other design modules (gain adjustment, estimation, weight
 fit, discretization, seek simulation); they are kept as plain dictionaries in
 :attr:`DesignConfig.sections` and validated by the module that reads them.
@@ -23,6 +23,7 @@ from typing import Any
 
 from design.errors import ConfigError
 from design.plant import Actuator, Bounds, Plant
+from design.unmodelled import UnmodelledDynamics
 
 __all__ = ["DesignConfig", "SynthesisOptions", "Implementation", "DELEGATED_SECTIONS",
            "DEFAULT_CONFIG_PATH"]
@@ -47,12 +48,15 @@ class Implementation:
         Driver current limit [A].
     vm_noise_rms_m_s : float
         Broadband noise on the measured velocity as the controller sees it [m/s rms].
+    max_sections : int
+        Second-order sections the board runs: the controller's order is at most twice this.
     """
 
     loop_rate_hz: float = 500e3
     delay_ticks: int = 1
     current_limit_a: float = 0.5
     vm_noise_rms_m_s: float = 0.05e-3
+    max_sections: int = 4
 
     def effective_delay_s(self, driver_cutoff_hz: float | None) -> float:
         """Lag the synthesis model leaves out, as an equivalent delay [s].
@@ -73,22 +77,28 @@ class SynthesisOptions:
     Attributes
     ----------
     implementable : bool
-        ``True``: add the channels that keep the controller buildable on the board
-        (``||S|| <= max_sensitivity``, the ``T`` bound of the unmodelled lag, the ``K S`` bound
-        of noise into the current limit). ``False``: the paper's problem as posed (``W S`` only).
-    lambda_min, lambda_max : float
-        Search range of the S-procedure scaling lambda [-].
+        ``True``: add the channels that keep the controller buildable on the board (the cover
+        of the unmodelled dynamics on ``T``, the ``K S`` bound of noise into the current limit,
+        optionally ``||S|| <= max_sensitivity``). ``False``: the paper's problem as posed
+        (``W S`` only).
+    lambda_decades : float
+        Width of the scalar lambda search [decades], centred on ``|W(0)|^2``.
     lambda_tolerance : float
-        Width of the final lambda bracket in log10.
-    backoff : float
-        The controller is recovered from a second solve at ``gamma = (1 + backoff) gamma_opt``
-        that keeps the LMI variables well conditioned.
+        Width of the final lambda bracket [decades].
+    dscale_iterations : int
+        Most synthesis/analysis alternations of the per-channel multipliers.
+    dscale_tolerance : float
+        Stop when the certified gamma improves by less than this fraction [-].
+    dscale_max_ratio : float
+        Largest ratio between two multipliers [-].
+    coupling_margin : float
+        ``[[Y, (1 + margin) I], [(1 + margin) I, X]] >= 0`` in the synthesis LMI [-].
+    lyapunov_bound : float
+        ``X, Y <= bound I`` in the synthesis LMI (scaled units).
     time_scale_rad_s : float
         Frequency unit of the scaled problem [rad/s].
     max_sensitivity : float
         Bound on ``||S||inf`` in implementable mode [-]; 0 leaves it out of the LMI.
-    delay_margin : float
-        Safety factor on the unmodelled lag in implementable mode [-].
     noise_crest : float
         Peak-to-rms ratio of the v_m noise used for the control-effort bound [-].
     samples : int
@@ -97,30 +107,42 @@ class SynthesisOptions:
         Seed of those samples.
     implementation : Implementation
         The board's facts the implementable channels are derived from.
+    unmodelled : UnmodelledDynamics
+        The high-frequency dynamics the implementable design must tolerate.
     """
 
     implementable: bool = True
-    lambda_min: float = 1e-4
-    lambda_max: float = 1e2
-    lambda_tolerance: float = 0.1
-    backoff: float = 0.03
+    lambda_decades: float = 8.0
+    lambda_tolerance: float = 0.25
+    dscale_iterations: int = 4
+    dscale_tolerance: float = 0.002
+    dscale_max_ratio: float = 1e6
+    coupling_margin: float = 1e-3
+    lyapunov_bound: float = 1e3
     time_scale_rad_s: float = 1e3
     max_sensitivity: float = 0.0
-    delay_margin: float = 2.0
     noise_crest: float = 4.0
     samples: int = 64
     seed: int = 0
     implementation: Implementation = field(default_factory=Implementation)
+    unmodelled: UnmodelledDynamics = field(default_factory=UnmodelledDynamics)
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.lambda_min < self.lambda_max:
-            raise ConfigError(f"synthesis.lambda_min ({self.lambda_min}) must be > 0 and below "
-                              f"synthesis.lambda_max ({self.lambda_max})")
-        for name in ("lambda_tolerance", "time_scale_rad_s", "delay_margin", "noise_crest"):
+        if not self.lambda_decades >= 8.0:
+            raise ConfigError(f"synthesis.lambda_decades must be >= 8, got {self.lambda_decades}")
+        for name in ("lambda_tolerance", "time_scale_rad_s", "noise_crest", "lyapunov_bound"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"synthesis.{name} must be > 0, got {getattr(self, name)}")
-        if not self.backoff >= 0.0:
-            raise ConfigError(f"synthesis.backoff must be >= 0, got {self.backoff}")
+        if not 0.0 <= self.coupling_margin < 1.0:
+            raise ConfigError("synthesis.coupling_margin must be in [0, 1), got "
+                              f"{self.coupling_margin}")
+        if not 0.0 < self.dscale_tolerance < 1.0:
+            raise ConfigError("synthesis.dscale_tolerance must be in (0, 1), got "
+                              f"{self.dscale_tolerance}")
+        if self.dscale_iterations < 1:
+            raise ConfigError("synthesis.dscale_iterations must be >= 1")
+        if not self.dscale_max_ratio >= 1.0:
+            raise ConfigError("synthesis.dscale_max_ratio must be >= 1")
         if not (self.max_sensitivity == 0.0 or self.max_sensitivity > 1.0):
             raise ConfigError("synthesis.max_sensitivity must be 0 (off) or > 1 (S(0) = 1 for "
                               f"this plant), got {self.max_sensitivity}")
@@ -229,13 +251,28 @@ class DesignConfig:
         implementation = Implementation(
             loop_rate_hz=imp["loop_rate_hz"], delay_ticks=imp["delay_ticks"],
             current_limit_a=imp["current_limit_a"],
-            vm_noise_rms_m_s=imp["vm_noise_rms_mm_s"] * 1e-3)
+            vm_noise_rms_m_s=imp["vm_noise_rms_mm_s"] * 1e-3,
+            max_sections=imp["max_sections"])
         for key in ("loop_rate_hz", "current_limit_a", "vm_noise_rms_mm_s"):
             if not imp[key] > 0.0:
                 raise ConfigError(f"implementation.{key} must be > 0, got {imp[key]}")
         if imp["delay_ticks"] < 0:
             raise ConfigError("implementation.delay_ticks must be >= 0")
-        synthesis = SynthesisOptions(**t["synthesis"], implementation=implementation)
+        if imp["max_sections"] < 1:
+            raise ConfigError("implementation.max_sections must be >= 1")
+        um = t["unmodelled"]
+        try:
+            unmodelled = UnmodelledDynamics(
+                band_hz=(um["band_low_hz"], um["band_high_hz"]), q_min=um["q_min"],
+                q_max=um["q_max"], mode_gain=um["mode_gain"],
+                delay_s=implementation.effective_delay_s(None), driver_cutoff_hz=cutoff,
+                cover_margin=um["cover_margin"], cover_order=um["cover_order"],
+                sweep_modes=um["sweep_modes"], sweep_q=um["sweep_q"],
+                min_phase_margin_deg=um["min_phase_margin_deg"])
+        except ConfigError as exc:
+            raise ConfigError(f"[unmodelled]: {exc}") from exc
+        synthesis = SynthesisOptions(**t["synthesis"], implementation=implementation,
+                                     unmodelled=unmodelled)
         sections = {name: copy.deepcopy(data[name]) for name in DELEGATED_SECTIONS
                     if name in data}
         return cls(plant, weight, req["tolerance_mm_s"] * 1e-3, req["design_fraction"],
@@ -250,8 +287,12 @@ _SCHEMA: dict[str, dict[str, type]] = {
     "uncertainty": {"k": float, "alpha": float, "beta": float},
     "requirements": {"tolerance_mm_s": float, "design_fraction": float},
     "implementation": {"loop_rate_hz": float, "delay_ticks": int, "current_limit_a": float,
-                       "vm_noise_rms_mm_s": float},
-    "synthesis": {f.name: f.type for f in fields(SynthesisOptions) if f.name != "implementation"},
+                       "vm_noise_rms_mm_s": float, "max_sections": int},
+    "unmodelled": {"band_low_hz": float, "band_high_hz": float, "q_min": float, "q_max": float,
+                   "mode_gain": float, "cover_margin": float, "cover_order": int,
+                   "sweep_modes": int, "sweep_q": int, "min_phase_margin_deg": float},
+    "synthesis": {f.name: f.type for f in fields(SynthesisOptions)
+                  if f.name not in ("implementation", "unmodelled")},
 }
 _TYPES = {"bool": bool, "float": float, "int": int}
 _OPTIONAL = {("plant", "driver_cutoff_hz")}

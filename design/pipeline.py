@@ -127,7 +127,8 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
         raise VerificationError("no weight: give [weight] in the configuration or a "
                                 "disturbance estimate to fit one")
     plant = cfg.plant.scaled(k_c) if k_c != 1.0 else cfg.plant
-    syn = synthesize(plant, w, cfg.synthesis, k_c=k_c if k_c != 1.0 else None)
+    # the scaled plant's nominal is the gain-adjusted actuator: verified with the box
+    syn = synthesize(plant, w, cfg.synthesis)
     prewarp = float(syn.crossover_hz[-1]) if syn.crossover_hz else None
     d = tustin(syn.controller, fmt.loop_rate_hz, prewarp_hz=prewarp)
     real = realize(d.zeros, d.poles, d.gain, fmt)

@@ -13,7 +13,8 @@ Three views of the uncertain plant are provided:
 
 * :meth:`Plant.vertices` -- the 8 corners of the coefficient box, for checks;
 * :meth:`Plant.samples` -- uniform random members of the box, for checks;
-* :meth:`Plant.norm_bounded` -- the form of eq. (8), ``A + H1 D E1``, ``C2 + H2 D E1`` with
+* :meth:`Plant.norm_bounded` -- the form of eq. (8) in velocity coordinates, each coefficient's
+  perturbation split evenly between its input and output map (:class:`NormBounded`), with
   ``D = diag(dk, dalpha, dbeta)``, ``|d_i| <= 1``, which the LMI synthesis uses.
 """
 
@@ -91,37 +92,91 @@ class Actuator:
 
 @dataclass(frozen=True)
 class NormBounded:
-    """Norm-bounded uncertain realization of ``K_v P`` (the paper's eq. 8).
+    """Norm-bounded uncertain realization of the actuator (the paper's eq. 8), velocity form.
 
-    ``x' = (A + H1 D E1) x + B2 (K_v u_f)``, ``v = (C2 + H2 D E1) x`` with
-    ``D = diag(dk, dalpha, dbeta)``, ``|d_i| <= 1`` the normalized coefficient deviations
-    (``k = k_n + m_k dk`` and so on). The realization is the controllable canonical form
-    ``x = [xi, xi']`` with ``xi'' + alpha xi' + beta xi = i``, ``v = k xi'``, so that ``k``
-    enters the output map and ``alpha, beta`` the state matrix, as eq. (8) requires.
+    States ``x = [v, w0 * integral(v)]`` with ``w0 = sqrt(beta_n)`` [rad/s], input the coil
+    current ``i = K_v u`` [A], output the velocity ``v`` [m/s]:
+
+        v'  = -alpha v - (beta / w0) x2 + k i
+        x2' = w0 v
+
+    The velocity is a state, so each coefficient enters in one place of ``[A, B]``: ``k``
+    multiplies the input, ``alpha`` the velocity, ``beta`` (through the integral of the
+    velocity) the second state. The deviation ``delta_c`` in ``[-1, 1]`` of coefficient ``c``
+    adds the rank-one term ``delta_c * m_c * col_c row_c`` to ``[A, B]``, with
+
+    =====  ==============  ======================  =================
+    c      m_c             col_c (state eq.)       row_c (on [x, i])
+    =====  ==============  ======================  =================
+    k      bound k         +[1, 0]                 [0, 0, 1]
+    alpha  bound alpha     -[1, 0]                 [1, 0, 0]
+    beta   bound beta / w0 -[1, 0]                 [0, 1, 0]
+    =====  ==============  ======================  =================
+
+    With ``w0 = sqrt(beta_n)`` the three products are of one size (57.4, 42 and 42.3 for the
+    paper's drive). In eq. (8)'s notation ``p = D q``, ``q = E x + F i`` and the state equation
+    gains ``H p``; each product is split *evenly* between its ``H`` column and its ``E, F`` row
+    (:meth:`split`): ``|H_c| = |[E_c, F_c]| = sqrt(m_c)`` in the coordinates the split is made
+    in. The synthesis makes the split again in its own scaled coordinates, so that every
+    uncertainty channel it hands the solver has comparable input and output magnitudes.
 
     Attributes
     ----------
     A : ndarray (2, 2)   nominal state matrix [1/s].
-    B2 : ndarray (2, 1)  input map of the actuator current (per A).
-    C2 : ndarray (1, 2)  output map to velocity.
-    H1 : ndarray (2, 3)  uncertainty input to the state derivative.
-    H2 : ndarray (1, 3)  uncertainty input to the velocity.
-    E1 : ndarray (3, 2)  state to uncertainty output (rows: k, alpha, beta; scaled by the bounds).
-    kv : float           driver DC gain [A/V]; the controller output enters as ``B2 kv u_f``.
+    B : ndarray (2, 1)   input map of the current [per A].
+    C : ndarray (1, 2)   output map to the velocity.
+    magnitudes : ndarray (3,)      ``m_c``.
+    columns : ndarray (2, 3)       ``col_c``.
+    rows : ndarray (3, 3)          ``row_c`` over ``[x1, x2, i]``.
+    kv : float           driver DC gain [A/V]; the controller output enters as ``i = kv u_f``.
+    names : tuple of str ``("k", "alpha", "beta")``.
     """
 
     A: np.ndarray
-    B2: np.ndarray
-    C2: np.ndarray
-    H1: np.ndarray
-    H2: np.ndarray
-    E1: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    magnitudes: np.ndarray
+    columns: np.ndarray
+    rows: np.ndarray
     kv: float
+    names: tuple[str, ...] = ("k", "alpha", "beta")
+
+    def split(self, state_scale: np.ndarray | None = None, time_scale: float = 1.0
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(H, E, F)`` with each product split evenly in scaled coordinates.
+
+        Parameters
+        ----------
+        state_scale : ndarray (2,), optional
+            ``x = diag(state_scale) x_s``.
+        time_scale : float
+            Time unit ``1 / time_scale`` [s]; the state derivative is divided by it.
+
+        Returns
+        -------
+        H : ndarray (2, 3), E : ndarray (3, 2), F : ndarray (3, 1)
+            In the scaled coordinates: ``x_s' = ... + H p``, ``q = E x_s + F i``.
+        """
+        d = np.ones(2) if state_scale is None else np.asarray(state_scale, dtype=float)
+        col = self.columns / d[:, None] / time_scale
+        row = np.hstack([self.rows[:, :2] * d[None, :], self.rows[:, 2:]])
+        H = np.zeros((2, 3))
+        EF = np.zeros((3, 3))
+        for c in range(3):
+            m = float(self.magnitudes[c])
+            if m == 0.0:
+                continue
+            nc, nr = np.linalg.norm(col[:, c]), np.linalg.norm(row[c])
+            s = np.sqrt(nr / nc)  # |s col| = |row / s|
+            H[:, c] = np.sqrt(m) * s * col[:, c]
+            EF[c] = np.sqrt(m) * row[c] / s
+        return H, EF[:, :2], EF[:, 2:]
 
     def system(self, delta: np.ndarray | None = None) -> control.StateSpace:
         """``K_v P`` (V to m/s) at the normalized deviation ``delta`` (3-vector or 3x3 matrix).
 
-        ``delta=None`` is the nominal plant. A 3-vector means ``D = diag(delta)``.
+        ``delta=None`` is the nominal plant. A 3-vector means ``D = diag(delta)``; a full
+        matrix (``||D|| <= 1``) is allowed too, as eq. (8) is.
         """
         if delta is None:
             D = np.zeros((3, 3))
@@ -131,9 +186,10 @@ class NormBounded:
                 D = np.diag(D)
             if D.shape != (3, 3):
                 raise DesignError(f"delta must be a 3-vector or 3x3 matrix, got shape {D.shape}")
-        A = self.A + self.H1 @ D @ self.E1
-        C = self.C2 + self.H2 @ D @ self.E1
-        return control.ss(A, self.B2 * self.kv, C, np.zeros((1, 1)))
+        H, E, F = self.split()
+        A = self.A + H @ D @ E
+        B = self.B + H @ D @ F
+        return control.ss(A, B * self.kv, self.C, np.zeros((1, 1)))
 
 
 @dataclass(frozen=True)
@@ -247,16 +303,16 @@ class Plant:
         return resp
 
     def norm_bounded(self) -> NormBounded:
-        """The norm-bounded form of eq. (8) (see :class:`NormBounded`); the driver is K_v."""
+        """The velocity-form norm-bounded realization (see :class:`NormBounded`); driver K_v."""
         n, b = self.nominal, self.bounds
-        A = np.array([[0.0, 1.0], [-n.beta, -n.alpha]])
-        B2 = np.array([[0.0], [1.0]])
-        C2 = np.array([[0.0, n.k]])
-        # p = D q, q = E1 x: q_k = m_k xi', q_alpha = m_alpha xi', q_beta = m_beta xi
-        E1 = np.array([[0.0, b.k], [0.0, b.alpha], [b.beta, 0.0]])
-        H1 = np.array([[0.0, 0.0, 0.0], [0.0, -1.0, -1.0]])
-        H2 = np.array([[1.0, 0.0, 0.0]])
-        return NormBounded(A, B2, C2, H1, H2, E1, self.kv)
+        w0 = math.sqrt(n.beta)
+        A = np.array([[-n.alpha, -n.beta / w0], [w0, 0.0]])
+        B = np.array([[n.k], [0.0]])
+        C = np.array([[1.0, 0.0]])
+        magnitudes = np.array([b.k, b.alpha, b.beta / w0])
+        columns = np.array([[1.0, -1.0, -1.0], [0.0, 0.0, 0.0]])
+        rows = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        return NormBounded(A, B, C, magnitudes, columns, rows, self.kv)
 
 
 @dataclass(frozen=True)

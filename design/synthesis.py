@@ -3,49 +3,66 @@
 The problem
 -----------
 With ``w = v_d - v_r`` and the paper's error ``v_e = v_m - v_r = K_v P u + w`` the controller
-must keep ``|W S|`` below one for every actuator in the box. The uncertain plant is in the
-norm-bounded form of eq. (8) (:meth:`design.plant.Plant.norm_bounded`), ``p = D q``,
-``||D|| <= 1``. The S-procedure with one scalar ``lambda`` (the paper's Lemma) turns robust
-performance into the dissipation inequality
+must keep ``|W S|`` below one for every actuator in the box. The uncertain plant is the
+norm-bounded velocity-form realization :meth:`design.plant.Plant.norm_bounded`: three channels
+``p_c = delta_c q_c``, ``|delta_c| <= 1``, one per coefficient. With one multiplier ``l_c > 0`` per
+channel (the S-procedure; the paper's Lemma with one lambda is the case ``l_k = l_alpha =
+l_beta``) robust performance is the dissipation inequality
 
-    d/dt V + |z|^2 + lambda |q|^2 - gamma^2 |w|^2 - lambda |p|^2 < 0,
+    d/dt V + |z|^2 + sum_c l_c |q_c|^2 - gamma^2 |w|^2 - sum_c l_c |p_c|^2 < 0,
 
-i.e. an H-infinity problem on the scaled channels ``p_hat = sqrt(lambda) p``,
-``q_hat = sqrt(lambda) q``. For fixed lambda it is convex after the change of variables of
-:mod:`design.lmi`; lambda is found by a one-dimensional search (log grid, then golden section
-on log10 lambda). The guarantee is *quadratic* robust performance: every ``D`` with
-``||D|| <= 1`` (hence every member of the coefficient box) has ``||T_zw|| < gamma``.
+an H-infinity problem on the scaled channels ``sqrt(l_c) p_c``, ``sqrt(l_c) q_c``: convex in the
+controller for fixed multipliers (:class:`design.lmi.HinfLmi`) and convex in the multipliers for
+a fixed controller (:class:`design.lmi.AnalysisLmi`). The guarantee is *quadratic* robust
+performance: ``||W S||inf < gamma`` for every member of the box (and every time-varying one).
+
+The floor
+---------
+``P(0) = 0`` forces ``S(0) = 1`` for every stabilizing controller, so ``gamma >= |W(0)|`` on every
+plant: :func:`weight_floor`. A gamma below it (guaranteed or verified) is a solver failure and is
+refused, never reported.
+
+The search
+----------
+1. **Balanced channels.** The generalized plant is time-scaled (``options.time_scale_rad_s``)
+   and its states balanced on the nominal problem first; the three uncertainty channels are
+   then split evenly in *those* coordinates (``|H_c| = |[E_c F_c]|``), so a common multiplier
+   weighs them alike.
+2. **Scalar lambda** over ``options.lambda_decades`` decades centred on ``floor^2`` (the weight
+   the performance input carries at the optimum; the channels are unit-balanced, so this is
+   the problem's own scale): a one-per-decade grid, then golden section on log10 lambda.
+3. **Per-channel multipliers** (the D-scales of mu-synthesis, constant because the uncertainty
+   is real and parametric): from the best scalar point, alternate the synthesis LMI at fixed
+   scales and the analysis LMI at the fixed (recovered, conditioned) controller, which returns
+   new scales (ratios bounded by ``options.dscale_max_ratio``), until the certified gamma
+   improves by less than ``options.dscale_tolerance``.
+4. **Certified gamma.** Each controller's analysis result is checked by the bounded-real lemma
+   in the frequency domain (:func:`design.lmi.scaled_norm`); the gamma reported as guaranteed
+   is the smallest one that check accepts, for the controller actually returned.
+
+Recovery keeps away from the LMI's boundary (a bound on the condition number of
+``[[X, I], [I, Y]]``, :mod:`design.lmi`), so the controller has finite poles; any mode above
+``loop_rate / 10`` that remains is residualized and rolled off (:func:`condition_controller`)
+before the analysis, so the certificate is about the controller that is returned.
 
 Implementable mode
 ------------------
-``S(0) = 1`` because ``P`` has a zero at ``s = 0``, so ``gamma >= |W(0)|`` and the paper's
-problem approaches that bound only with ever faster, higher-gain controllers. With
-``options.implementable`` the performance output is stacked with three channels derived from
-the board (:class:`design.config.Implementation`):
+With ``options.implementable`` the performance output is stacked with
 
-* ``K S / K_max``: one constant weight on the control signal that carries two board limits
-  (see :func:`channels_for`): the v_m noise amplified into the current limit, and robust
-  stability against the lag the model leaves out (computation delay, half a tick of ZOH, the
-  driver pole), which above the actuator resonance is a bound on ``|K S|``;
-* optionally (``max_sensitivity > 0``) ``S / M_s``. It is off by default: with the
-  full-block S-procedure the k-uncertainty feeds ``v_e`` directly, so this channel costs far
-  more gamma than it buys; the margins are verified and reported instead.
+* ``kappa W_T v``: the unmodelled dynamics (secondary modes anywhere in a band, delay, driver
+  pole; :mod:`design.unmodelled`) as a multiplicative uncertainty covered by ``W_T``; with
+  ``kappa >= gamma`` the certificate includes ``|W_T T| <= gamma / kappa <= 1`` on the whole box,
+  i.e. robust stability for every member of the family (small gain). ``kappa`` starts at the
+  floor and is raised to the certified gamma if that ends above it;
+* ``u_f / K_max``: the v_m noise amplified into the current limit (``|K S| <= K_max gamma``);
+* optionally (``max_sensitivity > 0``) ``v_e / M_s``.
 
-The LMI controller is strictly proper (``Dc = 0``); the optimum imitates a feedthrough with
-poles far above any frequency of interest, which :func:`condition_controller` residualizes and
-rolls off at ``loop_rate / 10`` so the controller can be discretized at the board's rate.
-
-Numerics
---------
-Time is rescaled to ``options.time_scale_rad_s`` and the plant states are balanced before the
-LMI is built; the controller is recovered from a second solve backed off from the optimum
-(well-conditioned ``X``, ``Y``), mapped back to seconds, conditioned, and **verified on the
-unscaled plant** by :func:`design.verify.verify`; a controller whose verified norms
-contradict the LMI's gamma raises :class:`~design.errors.VerificationError`.
+The verification sweeps the modes explicitly (:func:`design.verify.mode_sweep`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -57,26 +74,38 @@ import scipy.linalg as sla
 from design.config import SynthesisOptions
 from design.errors import DesignError, InfeasibleError, VerificationError
 from design.lmi import (
+    AnalysisLmi,
+    ClosedLoop,
     GeneralizedPlant,
     HinfLmi,
     LmiSolution,
+    closed_loop,
     recover_controller,
+    scaled_norm,
     solve_hinf_lmi,
+    state_balancing,
 )
 from design.plant import Plant
-from design.verify import Verification, verify
+from design.unmodelled import Cover
+from design.verify import ModeSweep, Verification, mode_sweep, verify
 
-__all__ = ["Channels", "LambdaPoint", "RiccatiCheck", "SynthesisResult", "synthesize",
-           "channels_for", "generalized_plant", "riccati_cross_check", "solve_fixed_lambda"]
+__all__ = ["Channels", "LambdaPoint", "ScalePoint", "RiccatiCheck", "SynthesisResult",
+           "synthesize", "channels_for", "weight_floor", "riccati_cross_check",
+           "condition_controller", "reduce_order", "SynthesisProblem"]
 
 log = logging.getLogger(__name__)
 
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
+def weight_floor(weight: control.TransferFunction) -> float:
+    """``|W(0)|``: no stabilizing controller reaches ``||W S||inf`` below it (``S(0) = 1``)."""
+    return float(abs(complex(np.squeeze(weight(0.0)))))
+
+
 @dataclass(frozen=True)
 class Channels:
-    """Extra outputs stacked with ``W v_e`` (all optional).
+    """Outputs stacked with ``W v_e`` (all optional).
 
     Attributes
     ----------
@@ -84,14 +113,24 @@ class Channels:
         ``M_s``: adds ``v_e / M_s``.
     u_weight : float or None
         ``1 / K_max`` [(m/s)/V]: adds ``u_f / K_max``, i.e. bounds ``|K S| <= K_max gamma``.
-    u_weight_noise, u_weight_delay : float
-        The two bounds ``u_weight`` combines (see :func:`channels_for`), for the report.
+    cover : Cover or None
+        ``W_T`` of the unmodelled dynamics: adds ``kappa W_T v``.
+    kappa : float
+        Weight of the ``W_T`` channel [-].
     """
 
     max_sensitivity: float | None = None
     u_weight: float | None = None
-    u_weight_noise: float = 0.0
-    u_weight_delay: float = 0.0
+    cover: Cover | None = None
+    kappa: float = 1.0
+
+    def hf_margin(self, gamma: float) -> float:
+        """Robust-stability margin against the unmodelled dynamics a certified ``gamma`` gives:
+        ``|Delta T| <= gamma / (kappa (1 + cover_margin))`` on the whole box, so the family may
+        grow by this factor and stay stable (``inf`` without a cover)."""
+        if self.cover is None:
+            return math.inf
+        return self.kappa * self.cover.oversize / gamma
 
     @property
     def k_max_v_per_m_s(self) -> float | None:
@@ -99,187 +138,167 @@ class Channels:
         return None if self.u_weight is None else 1.0 / self.u_weight
 
 
-def channels_for(plant: Plant, options: SynthesisOptions) -> Channels:
+def channels_for(plant: Plant, options: SynthesisOptions, floor: float = 1.0) -> Channels:
     """The implementable-mode channels derived from the board (``Channels()`` otherwise).
 
-    ``K S`` weight: the larger of two requirements, combined in quadrature,
-
-    * noise: ``|K S| <= (I_max / K_v) / (crest * noise_rms)`` keeps the v_m noise that the
-      controller amplifies from driving the current to its limit;
-    * unmodelled lag ``tau`` (computation delay + half a tick of ZOH + driver pole), as a
-      multiplicative uncertainty ``|e^{-j w tau} - 1| <= w tau`` with safety factor ``k_d``:
-      robust stability needs ``|T| < 1/(k_d w tau)``. Above the actuator resonance
-      ``|K_v P| ~ K_v k / w``, so ``w tau |T| ~ tau K_v k |K S|``: the same bound is the
-      constant weight ``k_d tau K_v k_max`` on ``K S`` (conservative below resonance, where the
-      loop gain is low anyway). This caps the crossover near ``1 / (k_d tau)``.
+    ``K S`` weight: ``|K S| <= (I_max / K_v) / (crest * noise_rms)`` keeps the v_m noise that
+    the controller amplifies from driving the current to its limit. ``W_T``: the cover of the
+    unmodelled dynamics of ``options.unmodelled`` for the nominal actuator, with
+    ``kappa = floor``.
     """
     if not options.implementable:
         return Channels()
     imp = options.implementation
-    tau = imp.effective_delay_s(plant.driver_cutoff_hz)
     k_max = (imp.current_limit_a / plant.kv) / (options.noise_crest * imp.vm_noise_rms_m_s)
-    w_noise = 1.0 / k_max
-    w_delay = options.delay_margin * tau * plant.kv * (plant.nominal.k + plant.bounds.k)
     ms = options.max_sensitivity if options.max_sensitivity > 0.0 else None
-    return Channels(max_sensitivity=ms,
-                    u_weight=math.hypot(w_noise, w_delay), u_weight_noise=w_noise,
-                    u_weight_delay=w_delay)
+    cover = options.unmodelled.cover(plant.nominal, imp.loop_rate_hz)
+    return Channels(max_sensitivity=ms, u_weight=1.0 / k_max, cover=cover, kappa=floor)
 
 
-def generalized_plant(plant: Plant, weight: control.TransferFunction, lam: float,
-                      channels: Channels, *, rho: float | None = None,
-                      ) -> tuple[GeneralizedPlant, np.ndarray, list[str]]:
-    """The generalized plant of eq. (11) with the S-procedure scaling, in SI units.
+def _ss(tf: control.TransferFunction) -> tuple[np.ndarray, ...]:
+    s = control.ss(tf)
+    return tuple(np.atleast_2d(np.asarray(m, dtype=float)) for m in (s.A, s.B, s.C, s.D))
 
-    Inputs ``[w, p_hat(3)]``, control ``u_f`` [V]; outputs ``[z_W, (extra channels), q_hat(3)]``
-    and the measurement ``y = v_e``; states ``[x_p(2), x_W]``.
+
+class SynthesisProblem:
+    """The generalized plant of eq. (11) in scaled coordinates, channels split evenly.
+
+    States ``[x_p (2), x_W, x_T]``, inputs ``[w, p_k, p_alpha, p_beta]``, control ``u_f`` [V],
+    outputs ``[z_W, (extra channels), q_k, q_alpha, q_beta]``, measurement ``y = v_e``. The
+    nominal part is built in SI, time-scaled and balanced; the uncertainty channels are added
+    in the balanced coordinates (:meth:`design.plant.NormBounded.split`).
 
     Parameters
     ----------
-    plant, weight : the nominal plant and ``W(s)``.
-    lam : float
-        S-procedure multiplier lambda (> 0); ``lam = 0`` drops the uncertainty channels.
-    channels : Channels
-        Extra stacked outputs.
+    plant, weight, channels : the plant, ``W(s)`` and the stacked channels.
+    time_scale : float
+        Time unit of the scaled problem ``1/time_scale`` [s].
     rho : float, optional
         Adds ``rho u_f`` (the regularization of the Riccati cross-check).
-
-    Returns
-    -------
-    (GeneralizedPlant, perf_inputs mask, output names)
     """
-    nb = plant.norm_bounded()
-    Wss = control.ss(weight)
-    Aw, Bw, Cw, Dw = (np.atleast_2d(np.asarray(m, dtype=float))
-                      for m in (Wss.A, Wss.B, Wss.C, Wss.D))
-    nw = Aw.shape[0]
-    robust = lam > 0.0
-    npd = 3 if robust else 0
-    s = math.sqrt(lam) if robust else 1.0
-    H1 = nb.H1 / s if robust else np.zeros((2, 0))
-    H2 = nb.H2 / s if robust else np.zeros((1, 0))
-    n = 2 + nw
-    ip, iw = slice(0, 2), slice(2, 2 + nw)
 
-    # v_e = C2 x_p + [1, H2] [w; p_hat]
-    ve_x = np.zeros((1, n))
-    ve_x[:, ip] = nb.C2
-    ve_w = np.hstack([np.ones((1, 1)), H2])
+    def __init__(self, plant: Plant, weight: control.TransferFunction, channels: Channels,
+                 time_scale: float, rho: float | None = None):
+        self.time_scale = time_scale
+        nb = plant.norm_bounded()
+        Aw, Bw, Cw, Dw = _ss(weight)
+        nw = Aw.shape[0]
+        if channels.cover is not None:
+            At, Bt, Ct, Dt = _ss(channels.cover.weight)
+        else:
+            At, Bt, Ct, Dt = (np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
+                              np.zeros((1, 1)))
+        nt = At.shape[0]
+        n = 2 + nw + nt
+        ip, iw, it = slice(0, 2), slice(2, 2 + nw), slice(2 + nw, n)
+        v_x = np.zeros((1, n))
+        v_x[:, ip] = nb.C
+        A = np.zeros((n, n))
+        A[ip, ip] = nb.A
+        A[iw, iw] = Aw
+        A[iw, :] += Bw @ v_x
+        A[it, it] = At
+        A[it, :] += Bt @ v_x
+        B1 = np.zeros((n, 1))
+        B1[iw, :] = Bw
+        B2 = np.zeros((n, 1))
+        B2[ip, :] = nb.B * nb.kv
+        rows: list[tuple[np.ndarray, float, float]] = []  # (C row, D11 on w, D12 on u)
+        names = []
+        zx = np.zeros((1, n))
+        zx[:, iw] = Cw
+        rows.append((zx + Dw @ v_x, float(Dw[0, 0]), 0.0))
+        names.append("W S")
+        if channels.max_sensitivity is not None:
+            rows.append((v_x / channels.max_sensitivity, 1.0 / channels.max_sensitivity, 0.0))
+            names.append("S/Ms")
+        if channels.cover is not None:
+            tx = np.zeros((1, n))
+            tx[:, it] = Ct
+            rows.append((channels.kappa * (tx + Dt @ v_x), 0.0, 0.0))
+            names.append("kappa W_T T")
+        if channels.u_weight is not None:
+            rows.append((np.zeros((1, n)), 0.0, channels.u_weight))
+            names.append("K S/Kmax")
+        if rho is not None:
+            rows.append((np.zeros((1, n)), 0.0, rho))
+            names.append("rho u")
+        nominal = GeneralizedPlant(A, B1, B2, np.vstack([r[0] for r in rows]), v_x,
+                                   np.array([[r[1]] for r in rows]),
+                                   np.array([[r[2]] for r in rows]), np.ones((1, 1)))
+        # time scale and balance the nominal problem; the channels are split afterwards
+        g1 = nominal.transformed(np.eye(n), time_scale)
+        big = np.block([[g1.A, g1.B1, g1.B2], [g1.C1, g1.D11, g1.D12],
+                        [g1.C2, g1.D21, np.zeros((1, 1))]])
+        d = state_balancing(big, n)
+        self.state_scale = d
+        self.nominal = g1.transformed(np.diag(d))
+        H, E, F = nb.split(d[ip], time_scale)
+        self.H = np.zeros((n, 3))
+        self.H[ip, :] = H
+        self.E = np.zeros((3, n))
+        self.E[:, ip] = E
+        self.F = F * nb.kv  # q = E x + F u_f
+        self.perf_names = names
+        self.channel_names = tuple(nb.names)
+        self.n_perf = len(names)
+        self.m = 3
 
-    A = np.zeros((n, n))
-    A[ip, ip] = nb.A
-    A[iw, iw] = Aw
-    A[iw, :] += Bw @ ve_x
-    B1 = np.zeros((n, 1 + npd))
-    B1[ip, 1:] = H1
-    B1[iw, :] = Bw @ ve_w
-    B2 = np.zeros((n, 1))
-    B2[ip, :] = nb.B2 * nb.kv
+    def plant(self, scales: np.ndarray) -> GeneralizedPlant:
+        """The scaled generalized plant with channel ``c`` weighted by ``sqrt(scales[c])``."""
+        sq = np.sqrt(np.asarray(scales, dtype=float))
+        g = self.nominal
+        B1 = np.hstack([g.B1, self.H / sq[None, :]])
+        C1 = np.vstack([g.C1, self.E * sq[:, None]])
+        D11 = np.zeros((C1.shape[0], B1.shape[1]))
+        D11[:self.n_perf, :1] = g.D11
+        D12 = np.vstack([g.D12, self.F * sq[:, None]])
+        D21 = np.hstack([g.D21, np.zeros((1, self.m))])
+        return GeneralizedPlant(g.A, B1, g.B2, C1, g.C2, D11, D12, D21)
 
-    rows_x, rows_w, rows_u, names = [], [], [], []
+    def perf_inputs(self) -> np.ndarray:
+        perf = np.zeros(1 + self.m, dtype=bool)
+        perf[0] = True
+        return perf
 
-    def out(name: str, cx: np.ndarray, dw: np.ndarray, du: float) -> None:
-        names.append(name)
-        rows_x.append(cx)
-        rows_w.append(dw)
-        rows_u.append(np.array([[du]]))
+    def to_si(self, K: tuple) -> control.StateSpace:
+        """Scaled controller ``u = K y`` -> ``C(s)`` in seconds, board sign
+        ``u_f = C (v_r - v_m)``."""
+        Ac, Bc, Cc, Dc = K
+        ts = self.time_scale
+        return control.ss(ts * Ac, ts * Bc, -Cc, -Dc)
 
-    zx = np.zeros((1, n))
-    zx[:, iw] = Cw
-    out("W S", zx + Dw @ ve_x, Dw @ ve_w, 0.0)
-    if channels.max_sensitivity is not None:
-        ms = channels.max_sensitivity
-        out("S/Ms", ve_x / ms, ve_w / ms, 0.0)
-    if channels.u_weight is not None:
-        out("K S/Kmax", np.zeros((1, n)), np.zeros((1, 1 + npd)), channels.u_weight)
-    if rho is not None:
-        out("rho u", np.zeros((1, n)), np.zeros((1, 1 + npd)), rho)
-    if robust:
-        for i, name in enumerate(("q_k", "q_alpha", "q_beta")):
-            cx = np.zeros((1, n))
-            cx[:, ip] = s * nb.E1[i:i + 1, :]
-            out(name, cx, np.zeros((1, 1 + npd)), 0.0)
-    gp = GeneralizedPlant(A, B1, B2, np.vstack(rows_x), ve_x, np.vstack(rows_w),
-                          np.vstack(rows_u), ve_w)
-    perf = np.zeros(1 + npd, dtype=bool)
-    perf[0] = True
-    return gp, perf, names
+    def from_si(self, C: control.StateSpace) -> tuple:
+        """``C(s)`` (board sign, seconds) -> ``u = K y`` in the scaled time unit."""
+        ts = self.time_scale
+        return (np.asarray(C.A) / ts, np.asarray(C.B) / ts, -np.asarray(C.C), -np.asarray(C.D))
 
-
-def _balance(gp: GeneralizedPlant, time_scale: float) -> tuple[GeneralizedPlant, np.ndarray]:
-    """Time-scale, then balance the states with a diagonal similarity (powers of two)."""
-    g1 = gp.transformed(np.eye(gp.n), time_scale)
-    big = np.block([[g1.A, g1.B1, g1.B2], [g1.C1, g1.D11, g1.D12],
-                    [g1.C2, g1.D21, np.zeros((g1.C2.shape[0], g1.B2.shape[1]))]])
-    # balance the state rows/columns of the whole system matrix; inputs/outputs stay put
-    n = gp.n
-    d = np.ones(n)
-    for _ in range(20):
-        M = big.copy()
-        M[:n, :] = M[:n, :] / d[:, None]
-        M[:, :n] = M[:, :n] * d[None, :]
-        col = np.linalg.norm(M[:, :n], axis=0) + 1e-300
-        row = np.linalg.norm(M[:n, :], axis=1) + 1e-300
-        f = np.sqrt(row / col)
-        f = 2.0 ** np.round(np.log2(f))
-        if np.all(f == 1.0):
-            break
-        d = d * f
-    T = np.diag(d)
-    return g1.transformed(T), T
-
-
-@dataclass(frozen=True)
-class LambdaPoint:
-    """One evaluation of the lambda search."""
-
-    lam: float
-    gamma: float
-
-
-def solve_fixed_lambda(plant: Plant, weight: control.TransferFunction, lam: float,
-                       channels: Channels, options: SynthesisOptions, *,
-                       gamma_max: float | None = None, rho: float | None = None,
-                       strictly_proper: bool = True, robust_perf_only: bool = True,
-                       lmi: HinfLmi | None = None) -> tuple[LmiSolution, GeneralizedPlant]:
-    """Solve the scaled LMI for one lambda; returns the solution and the scaled plant.
-
-    ``robust_perf_only=False`` puts gamma on every input (the plain H-infinity norm of the
-    scaled channels, the problem ``hinfsyn`` solves). ``lmi`` reuses a compiled problem.
-    """
-    gp, perf, _ = generalized_plant(plant, weight, lam, channels, rho=rho)
-    if not robust_perf_only:
-        perf = np.ones_like(perf)
-    gs, _ = _balance(gp, options.time_scale_rad_s)
-    if lmi is not None and strictly_proper and robust_perf_only:
-        return lmi.solve(gs, gamma_max), gs
-    sol = solve_hinf_lmi(gs, perf, strictly_proper=strictly_proper, gamma_max=gamma_max)
-    return sol, gs
+    def si_plant(self, scales: np.ndarray) -> GeneralizedPlant:
+        """:meth:`plant` mapped back to SI units (seconds, unscaled states)."""
+        return self.plant(scales).transformed(np.diag(1.0 / self.state_scale),
+                                              1.0 / self.time_scale)
 
 
 def condition_controller(controller: control.StateSpace, f_max_hz: float
                          ) -> control.StateSpace:
     """Residualize controller modes faster than ``f_max_hz`` and roll off at ``f_max_hz``.
 
-    The strictly proper LMI solution approaches a controller with a direct feedthrough by
-    parking a few poles far above any frequency that matters (here typically 1e7..1e12 Hz);
-    such poles cannot be discretized at the board's loop rate. They are removed by
-    singular-perturbation (their DC contribution becomes a feedthrough, so the response below
-    ``f_max_hz`` is kept), and the feedthrough is rolled off by a first-order low-pass at
-    ``f_max_hz``. The result is verified like any other controller.
+    A controller pole far above the loop rate cannot be discretized. Such modes are removed by
+    singular perturbation (their DC contribution becomes a feedthrough, so the response below
+    ``f_max_hz`` is kept) and the feedthrough is rolled off by a first-order low-pass at
+    ``f_max_hz``. The result is analysed and verified like any other controller. Controllers
+    without such modes are returned unchanged.
     """
     A, B, C, D = (np.asarray(m, dtype=float) for m in (controller.A, controller.B,
                                                          controller.C, controller.D))
     w_max = 2.0 * math.pi * f_max_hz
-    # diagonal balancing first: the fast poles make A badly scaled
-    Ab, (scale, perm) = sla.matrix_balance(A, permute=False, separate=True)
+    if A.shape[0] == 0 or np.max(np.abs(np.linalg.eigvals(A))) < w_max:
+        return controller
+    Ab, (scale, _) = sla.matrix_balance(A, permute=False, separate=True)
     Bb, Cb = B / scale[:, None], C * scale[None, :]
     T, Z, k = sla.schur(Ab, output="real", sort=lambda re, im: math.hypot(re, im) < w_max)
-    if k == A.shape[0]:
-        return controller
     Bz, Cz = Z.T @ Bb, Cb @ Z
     A11, A12, A22 = T[:k, :k], T[:k, k:], T[k:, k:]
-    # decouple: x1 <- x1 + Q x2 with A11 Q - Q A22 = A12
     Q = sla.solve_sylvester(A11, -A22, A12)
     B1 = Bz[:k] + Q @ Bz[k:]
     C1, C2 = Cz[:, :k], Cz[:, k:] - Cz[:, :k] @ Q
@@ -290,12 +309,50 @@ def condition_controller(controller: control.StateSpace, f_max_hz: float
     return slow * control.ss([[-w_max]], [[w_max]], [[1.0]], [[0.0]])
 
 
-def _controller_from(gs: GeneralizedPlant, sol: LmiSolution, time_scale: float
-                     ) -> control.StateSpace:
-    """Recover, map back to seconds, and flip to the board's sign ``u_f = C (v_r - v_m)``."""
-    Ac, Bc, Cc, Dc = recover_controller(gs, sol)
-    # y = v_e = v_m - v_r and u = K y, so C = -K
-    return control.ss(time_scale * Ac, time_scale * Bc, -Cc, -Dc)
+def reduce_order(controller: control.StateSpace, order: int) -> control.StateSpace:
+    """The controller reduced to ``order`` states if it has more (balanced truncation with the
+    DC gain kept, slycot ``ab09ad`` through python-control); unchanged otherwise.
+
+    The full-order synthesis gives the plant's order plus the weights' (``W``, ``W_T``); a
+    weight with a harmonic peak can take that past what the board runs. The reduced controller
+    is analysed, certified and verified like any other, so what it loses shows in its gamma.
+    """
+    if controller.nstates <= order:
+        return controller
+    reduced = control.balred(controller, order, method="matchdc")
+    log.info("controller reduced from order %d to %d (balanced truncation)",
+             controller.nstates, order)
+    return control.ss(reduced)
+
+
+@dataclass(frozen=True)
+class LambdaPoint:
+    """One evaluation of the scalar lambda search (``gamma`` is the synthesis LMI's)."""
+
+    lam: float
+    gamma: float
+
+
+@dataclass(frozen=True)
+class ScalePoint:
+    """One step of the multiplier alternation.
+
+    Attributes
+    ----------
+    scales : ndarray
+        The multipliers the synthesis LMI used (k, alpha, beta).
+    gamma_synthesis : float
+        The synthesis LMI's gamma at those scales.
+    gamma_certified : float
+        The certified gamma of the controller it gave, with the analysis's multipliers.
+    controller_stable : bool
+        All controller poles in the open left half-plane.
+    """
+
+    scales: np.ndarray
+    gamma_synthesis: float
+    gamma_certified: float
+    controller_stable: bool
 
 
 @dataclass
@@ -307,23 +364,34 @@ class SynthesisResult:
     controller : control.StateSpace
         ``C(s)`` [V per m/s], ``u_f = C (v_r - v_m)``, strictly proper.
     gamma : float
-        Guaranteed robust performance of the LMI (stacked channels, whole box).
+        Guaranteed (certified) robust performance of the returned controller: ``||W S||inf``
+        and every stacked channel below it on the whole box.
     lam : float
-        The S-procedure multiplier found.
+        The best scalar S-procedure multiplier of the search.
+    scales : ndarray
+        The per-channel multipliers of the certificate (k, alpha, beta).
+    floor : float
+        ``|W(0)|``, the proven lower bound.
     verification : Verification
         Independent checks on the unscaled plant (see :mod:`design.verify`).
     channels : Channels
         The stacked channels used.
     lambda_history : list of LambdaPoint
-        Every lambda tried and its gamma (``inf`` where infeasible).
+    scale_history : list of ScalePoint
+    modes : ModeSweep or None
+        The unmodelled-dynamics sweep (implementable mode).
     """
 
     controller: control.StateSpace
     gamma: float
     lam: float
+    scales: np.ndarray
+    floor: float
     verification: Verification
     channels: Channels
     lambda_history: list[LambdaPoint] = field(default_factory=list)
+    scale_history: list[ScalePoint] = field(default_factory=list)
+    modes: ModeSweep | None = None
 
     @property
     def order(self) -> int:
@@ -331,8 +399,10 @@ class SynthesisResult:
 
     @property
     def meets_specification(self) -> bool:
-        """Verified ``||W S||inf < 1`` on every plant checked (the paper's eq. 12 holds)."""
-        return self.verification.all_stable and self.verification.worst_ws < 1.0
+        """Verified ``||W S||inf < 1`` on every plant checked (the paper's eq. 12 holds), and
+        every member of the unmodelled dynamics stable with its phase margin (if swept)."""
+        ok = self.verification.all_stable and self.verification.worst_ws < 1.0
+        return ok and (self.modes is None or self.modes.passed)
 
     @property
     def robust_gamma_worst(self) -> float:
@@ -362,28 +432,191 @@ class SynthesisResult:
         """``max |C(j w)|`` [V per m/s]."""
         return self.verification.controller_peak_gain
 
+    @property
+    def gamma_over_floor(self) -> float:
+        """Guaranteed gamma relative to the floor ``|W(0)|`` [-]."""
+        return self.gamma / self.floor
+
     def tf(self) -> control.TransferFunction:
         """The controller as a transfer function (V per m/s)."""
         return control.ss2tf(self.controller)
 
 
-def _log_golden(fun, lo: float, hi: float, tol: float, history: list[LambdaPoint]) -> float:
-    """Minimize ``fun`` over ``log10(lambda)`` in ``[lo, hi]`` by golden section."""
-    a, b = math.log10(lo), math.log10(hi)
-    c = b - _GOLDEN * (b - a)
-    d = a + _GOLDEN * (b - a)
-    fc, fd = fun(10.0**c), fun(10.0**d)
-    while b - a > tol:
-        if fc <= fd:
-            b, d, fd = d, c, fc
-            c = b - _GOLDEN * (b - a)
-            fc = fun(10.0**c)
+# -- the search ---------------------------------------------------------------------------------
+
+
+@dataclass
+class _Candidate:
+    controller: control.StateSpace
+    gamma: float
+    scales: np.ndarray
+
+
+class _Search:
+    """Scalar search and multiplier alternation on one :class:`SynthesisProblem`."""
+
+    def __init__(self, problem: SynthesisProblem, options: SynthesisOptions, floor: float):
+        self.problem = problem
+        self.options = options
+        self.floor = floor
+        self.lmi = HinfLmi(problem.perf_inputs(), margin=options.coupling_margin,
+                           bound=options.lyapunov_bound)
+        self.analysis = AnalysisLmi(max_ratio=options.dscale_max_ratio)
+        self.lambda_history: list[LambdaPoint] = []
+        self.scale_history: list[ScalePoint] = []
+        self.rolloff_hz = options.implementation.loop_rate_hz / 10.0
+        self.max_order = 2 * options.implementation.max_sections
+        self._solutions: dict[float, LmiSolution] = {}
+
+    def gamma_of(self, lam: float) -> float:
+        try:
+            sol = self.lmi.solve(self.problem.plant(np.full(3, lam)))
+            self._solutions[lam] = sol
+            g = sol.gamma
+        except InfeasibleError as exc:
+            log.debug("lambda %.3g: %s", lam, exc)
+            g = math.inf
+        self.lambda_history.append(LambdaPoint(lam, g))
+        log.debug("lambda %.4g -> gamma %.5g", lam, g)
+        return g
+
+    def centre(self) -> float:
+        """The problem's own scale for lambda: the nominal H-infinity controller's ratio
+        ``||T_z p_c|| / ||T_q_c w||`` (geometric mean over the channels) times its gamma, the
+        multiplier that would balance what each channel feeds into the performance output
+        against what the disturbance feeds into it."""
+        nominal = self.problem.nominal
+        try:
+            sol = HinfLmi(np.ones(1, dtype=bool), margin=self.options.coupling_margin,
+                          bound=self.options.lyapunov_bound).solve(nominal)
+            K = recover_controller(nominal, sol)
+        except InfeasibleError as exc:
+            log.debug("nominal problem: %s; lambda centred on |W(0)|^2", exc)
+            return self.floor**2
+        loop = closed_loop(self.problem.plant(np.ones(3)), K, self.problem.n_perf,
+                           self.problem.m)
+        M = loop.balanced().response(self.analysis.grid)
+        zp = np.max(np.linalg.norm(M[:, :loop.n_perf, 1:], axis=1), axis=0)
+        qw = np.max(np.abs(M[:, loop.n_perf:, 0]), axis=0)
+        ok = (zp > 0) & (qw > 0)
+        if not ok.any():
+            return self.floor**2
+        return float(sol.gamma * np.exp(np.mean(np.log(zp[ok] / qw[ok]))))
+
+    def scalar(self) -> float:
+        """Best scalar lambda over ``lambda_decades`` decades centred on :meth:`centre`: a grid
+        two decades apart, then golden section on log10 lambda inside the best bracket."""
+        o = self.options
+        mid = math.log10(self.centre())
+        half = o.lambda_decades / 2
+        grid = mid + np.linspace(-half, half, int(round(o.lambda_decades / 2)) + 1)
+        vals = [self.gamma_of(10.0**x) for x in grid]
+        if not np.isfinite(vals).any():
+            raise InfeasibleError(f"the robust LMI is infeasible for every lambda in "
+                                  f"[1e{grid[0]:.1f}, 1e{grid[-1]:.1f}]")
+        i = int(np.argmin(vals))
+        a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
+        fc, fd = self.gamma_of(10.0**c), self.gamma_of(10.0**d)
+        while b - a > o.lambda_tolerance:
+            if fc <= fd:
+                b, d, fd = d, c, fc
+                c = b - _GOLDEN * (b - a)
+                fc = self.gamma_of(10.0**c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + _GOLDEN * (b - a)
+                fd = self.gamma_of(10.0**d)
+        best = min(self.lambda_history, key=lambda p: p.gamma)
+        log.info("lambda search around %.3g: lambda = %.4g, gamma = %.5g (%d LMIs)",
+                 10.0**mid, best.lam, best.gamma, len(self.lambda_history))
+        return best.lam
+
+    def certify(self, loop: ClosedLoop, gamma: float, multipliers: np.ndarray) -> float:
+        """Smallest gamma (from ``gamma`` up) that the bounded-real check accepts."""
+        lo = hi = gamma * (1.0 + 1e-6)
+        if scaled_norm(loop, hi, multipliers) <= 1.0:
+            return hi
+        for _ in range(40):
+            lo, hi = hi, hi * 1.05
+            if scaled_norm(loop, hi, multipliers) <= 1.0:
+                break
         else:
-            a, c, fc = c, d, fd
-            d = a + _GOLDEN * (b - a)
-            fd = fun(10.0**d)
-    best = min(history, key=lambda p: p.gamma)
-    return best.lam
+            return math.inf
+        while hi / lo > 1.0 + 1e-5:
+            mid = math.sqrt(lo * hi)
+            if scaled_norm(loop, mid, multipliers) <= 1.0:
+                hi = mid
+            else:
+                lo = mid
+        return hi
+
+    def step(self, scales: np.ndarray, sol: LmiSolution | None = None
+             ) -> tuple[_Candidate | None, np.ndarray | None]:
+        """Synthesis at ``scales`` (or its known solution), then analysis of the controller.
+
+        Returns the certified candidate (None if it is unstable or uncertified) and the
+        scales the analysis proposes (None if it failed).
+        """
+        plant = self.problem.plant(scales)
+        if sol is None:
+            sol = self.lmi.solve(plant)
+        K = recover_controller(plant, sol)
+        C = condition_controller(self.problem.to_si(K), self.rolloff_hz)
+        C = reduce_order(C, self.max_order)
+        loop = closed_loop(plant, self.problem.from_si(C), self.problem.n_perf,
+                           self.problem.m)
+        try:
+            ana = self.analysis.solve(loop)
+        except InfeasibleError as exc:
+            log.warning("analysis of the controller at scales %s failed: %s", scales, exc)
+            self.scale_history.append(ScalePoint(scales, sol.gamma, math.inf, False))
+            return None, None
+        gamma = self.certify(loop, ana.gamma, ana.multipliers)
+        multipliers = ana.multipliers
+        if gamma > sol.gamma:
+            # the synthesis LMI's own certificate (multipliers 1) may be the better one
+            g1 = self.certify(loop, sol.gamma, np.ones(self.problem.m))
+            if g1 < gamma:
+                gamma, multipliers = g1, np.ones(self.problem.m)
+        stable = bool(C.nstates == 0 or np.all(np.linalg.eigvals(np.asarray(C.A)).real < 0))
+        self.scale_history.append(ScalePoint(np.array(scales), sol.gamma, gamma, stable))
+        log.info("scales %s: synthesis gamma %.5g, certified %.5g%s", np.array2string(
+            np.asarray(scales), precision=3), sol.gamma, gamma, "" if stable else
+            " (controller unstable)")
+        new = scales * multipliers
+        return (_Candidate(C, gamma, new) if math.isfinite(gamma) and stable else None), new
+
+    def refine(self, scales: np.ndarray) -> _Candidate:
+        """Alternate synthesis and analysis from ``scales`` (the D-scale iteration), until the
+        certified gamma improves by less than ``dscale_tolerance``."""
+        o = self.options
+        best: _Candidate | None = None
+        lam = float(scales[0]) if np.all(scales == scales[0]) else None
+        sol = self._solutions.get(lam) if lam is not None else None
+        for _ in range(o.dscale_iterations):
+            try:
+                cand, new = self.step(scales, sol)
+            except InfeasibleError as exc:
+                log.warning("synthesis at scales %s failed: %s", scales, exc)
+                break
+            sol = None
+            if cand is not None and best is None:
+                best = cand
+            elif cand is not None and cand.gamma < best.gamma:
+                gain = (best.gamma - cand.gamma) / best.gamma
+                best = cand
+                if gain < o.dscale_tolerance:
+                    break
+            elif best is not None:  # no improvement: converged
+                break
+            if new is None:
+                break
+            scales = new
+        if best is None:
+            raise InfeasibleError("no stable, certified controller came out of the synthesis "
+                                  "at any multiplier tried")
+        return best
 
 
 def synthesize(plant: Plant, weight: control.TransferFunction,
@@ -411,87 +644,78 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     Raises
     ------
     InfeasibleError
-        No lambda in the search range gives a feasible LMI.
+        No multiplier gives a feasible LMI; the message names the requirement that binds.
     VerificationError
-        The recovered controller fails an independent check (unstable on the box, or a
-        verified norm above the LMI's guarantee).
+        The controller fails an independent check (unstable on the box, a verified norm above
+        its guarantee, or a gamma below the proven floor).
     """
     options = options or SynthesisOptions()
     _check_weight(weight)
-    channels = channels_for(plant, options)
-    history: list[LambdaPoint] = []
-    _, perf, _ = generalized_plant(plant, weight, 1.0, channels)
-    lmi = HinfLmi(perf)
-
-    def gamma_of(lam: float) -> float:
-        try:
-            sol, _ = solve_fixed_lambda(plant, weight, lam, channels, options, lmi=lmi)
-            g = sol.gamma
-        except InfeasibleError as exc:
-            log.debug("lambda %.3g: %s", lam, exc)
-            g = math.inf
-        history.append(LambdaPoint(lam, g))
-        log.debug("lambda %.4g -> gamma %.5g", lam, g)
-        return g
-
-    # coarse log grid to bracket the minimum, then golden section inside the bracket
-    grid = np.logspace(math.log10(options.lambda_min), math.log10(options.lambda_max), 5)
-    vals = [gamma_of(float(x)) for x in grid]
-    if not np.isfinite(vals).any():
-        raise InfeasibleError("the robust LMI is infeasible for every lambda in "
-                              f"[{options.lambda_min:g}, {options.lambda_max:g}]")
-    i = int(np.argmin(vals))
-    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    lam = _log_golden(gamma_of, lo, hi, options.lambda_tolerance, history)
-    gamma_opt = min(p.gamma for p in history)
-    log.info("lambda search: lambda = %.4g, gamma = %.5g (%d LMIs)", lam, gamma_opt,
-             len(history))
-
-    controller, gamma_b = _conditioned_controller(plant, weight, lam, channels, options, lmi,
-                                                  gamma_opt)
-    ver = verify(controller, plant, weight, k_c=k_c, n_samples=options.samples,
+    floor = weight_floor(weight)
+    channels = channels_for(plant, options, floor)
+    problem = SynthesisProblem(plant, weight, channels, options.time_scale_rad_s)
+    search = _Search(problem, options, floor)
+    try:
+        lam = search.scalar()
+        best = search.refine(np.full(3, lam))
+        if channels.cover is not None and not channels.hf_margin(best.gamma) > 1.0:
+            # the W_T channel certifies |Delta T| <= gamma / (kappa (1 + cover_margin)); make
+            # that < 1 by weighing it with kappa = gamma and refining from where it stands
+            log.info("unmodelled dynamics not certified at kappa %.4g (gamma %.4g): raising it",
+                     channels.kappa, best.gamma)
+            channels = dataclasses.replace(channels, kappa=best.gamma * 1.01)
+            history = search.lambda_history, search.scale_history
+            search = _Search(SynthesisProblem(plant, weight, channels, options.time_scale_rad_s),
+                             options, floor)
+            search.lambda_history, search.scale_history = history
+            best = search.refine(best.scales)
+    except InfeasibleError as exc:
+        raise InfeasibleError(f"{exc}; {diagnose(plant, weight, options, floor)}") from exc
+    lambda_history, scale_history = search.lambda_history, search.scale_history
+    ver = verify(best.controller, plant, weight, k_c=k_c, n_samples=options.samples,
                  seed=options.seed)
-    result = SynthesisResult(controller, gamma_b, lam, ver, channels, history)
+    modes = None
+    if channels.cover is not None:
+        modes = mode_sweep(best.controller, plant, options.unmodelled)
+    result = SynthesisResult(best.controller, best.gamma, lam, best.scales, floor, ver, channels,
+                             lambda_history, scale_history, modes)
     _check_against_lmi(result)
     return result
 
 
-def _conditioned_controller(plant: Plant, weight: control.TransferFunction, lam: float,
-                            channels: Channels, options: SynthesisOptions, lmi: HinfLmi,
-                            gamma_opt: float) -> tuple[control.StateSpace, float]:
-    """The final solve at the chosen lambda: minimize tr X + tr Y at gamma slightly above the
-    optimum, for a well-conditioned controller, and recover it.
-
-    On badly conditioned data the interior-point solver can fail on that problem although it
-    solved the gamma minimization, or return a controller with unstable poles (legal for
-    H-infinity, but not what a board should run: it winds up under saturation and cannot be
-    realized as a stable cascade). Then the back-off is widened; the first stable controller
-    wins, and the last one recovered is returned otherwise. Whatever comes out is verified
-    independently by the caller.
-    """
-    rolloff = options.implementation.loop_rate_hz / 10.0
-    last: tuple[control.StateSpace, float] | None = None
-    for backoff in (options.backoff, max(0.1, 3 * options.backoff), 0.3, None):
+def diagnose(plant: Plant, weight: control.TransferFunction, options: SynthesisOptions,
+             floor: float | None = None) -> str:
+    """Which requirement binds, and by how much: the floor, the nominal problem, the box, the
+    unmodelled dynamics (one LMI each, cheapest first). A sentence for an error message."""
+    floor = weight_floor(weight) if floor is None else floor
+    if floor >= 1.0:
+        return (f"the weight binds at DC: |W(0)| = {floor:.3g} >= 1 and S(0) = 1, so no "
+                f"controller meets it; lower W by a factor of at least {floor:.3g} (a looser "
+                "tolerance or a smaller disturbance estimate)")
+    steps = [("the nominal plant", Channels(), 1e-12)]
+    if options.implementable:
+        steps.append(("the coefficient box", Channels(), None))
+    results = []
+    for name, ch, lam in steps:
+        problem = SynthesisProblem(plant, weight, ch, options.time_scale_rad_s)
+        search = _Search(problem, options, floor)
         try:
-            if backoff is None:
-                sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options, lmi=lmi)
-                gamma_b = sol.gamma
-            else:
-                gamma_b = gamma_opt * (1.0 + backoff)
-                sol, gs = solve_fixed_lambda(plant, weight, lam, channels, options,
-                                             gamma_max=gamma_b, lmi=lmi)
-        except InfeasibleError as exc:
-            log.warning("conditioned solve at back-off %s failed (%s)", backoff, exc)
-            continue
-        controller = condition_controller(_controller_from(gs, sol, options.time_scale_rad_s),
-                                          rolloff)
-        last = (controller, gamma_b)
-        if np.all(controller.poles().real < 0):
-            return last
-        log.warning("back-off %s gives a controller with unstable poles; widening", backoff)
-    if last is None:
-        raise InfeasibleError(f"the synthesis LMI at lambda {lam:.4g} could not be solved again")
-    return last
+            g = search.gamma_of(lam) if lam is not None else search.gamma_of(
+                search.scalar())
+        except InfeasibleError:
+            g = math.inf
+        results.append((name, g))
+        if not g < 1.0:
+            how = f"gamma {g:.3g}" if math.isfinite(g) else "infeasible"
+            return (f"{name} alone binds ({how}): relax the weight by a factor of "
+                    f"{g if math.isfinite(g) else 2.0:.3g} (a looser tolerance) or the "
+                    "uncertainty")
+    last = results[-1][1]
+    if options.implementable:
+        return (f"the box alone gives gamma {last:.3g}; the unmodelled high-frequency dynamics "
+                "([unmodelled]: band, q_max, mode_gain) bind: relax them or the weight")
+    return (f"the box binds (nominal gamma {results[0][1]:.3g}): shrink the uncertainty "
+            "bounds or relax the weight")
 
 
 def _check_weight(weight: control.TransferFunction) -> None:
@@ -507,18 +731,25 @@ def _check_weight(weight: control.TransferFunction) -> None:
 
 
 def _check_against_lmi(result: SynthesisResult) -> None:
-    """The verified norms must honour the LMI's guarantee (never trust the solver's word)."""
+    """The verified norms must honour the guarantee and the floor (never trust a solver)."""
     v = result.verification
     if not v.all_stable:
         raise VerificationError(f"recovered controller destabilizes {v.first_unstable}")
-    # the guarantee covers the stacked channels, so W S alone must be below gamma everywhere
-    slack = 1.0 + 2e-3
-    if v.worst_ws > result.gamma * slack:
+    tol = 1e-4
+    if result.gamma < result.floor * (1.0 - tol):
         raise VerificationError(
-            f"verified ||W S||inf = {v.worst_ws:.5g} exceeds the LMI's gamma = "
-            f"{result.gamma:.5g}: the solver's answer is not to be trusted")
-    log.info("synthesis verified: gamma = %.4g, worst ||W S|| = %.4g, order %d",
-             result.gamma, v.worst_ws, result.order)
+            f"certified gamma {result.gamma:.5g} is below the proven floor |W(0)| = "
+            f"{result.floor:.5g}: a solver failure, not a result")
+    if v.worst_ws < result.floor * (1.0 - tol):
+        raise VerificationError(
+            f"verified ||W S||inf = {v.worst_ws:.5g} is below the proven floor |W(0)| = "
+            f"{result.floor:.5g}: the verification is wrong")
+    if v.worst_ws > result.gamma * (1.0 + 2e-3):
+        raise VerificationError(
+            f"verified ||W S||inf = {v.worst_ws:.5g} exceeds the certified gamma = "
+            f"{result.gamma:.5g}: the certificate is not to be trusted")
+    log.info("synthesis verified: gamma = %.4g (%.4f x floor), worst ||W S|| = %.4g, order %d",
+             result.gamma, result.gamma_over_floor, v.worst_ws, result.order)
 
 
 @dataclass(frozen=True)
@@ -540,18 +771,20 @@ def riccati_cross_check(plant: Plant, weight: control.TransferFunction, lam: flo
                         ) -> RiccatiCheck:
     """Solve one regularized problem both ways: this LMI and python-control ``hinfsyn``.
 
-    The problem is the robust one at a fixed ``lam`` with the implementable channels of
+    The problem is the robust one at a fixed scalar ``lam`` with the stacked channels of
     ``options``, plus a control weight ``rho u_f`` (which gives ``D12`` full column rank, as
     the Riccati formulae need), gamma on every input and a proper controller (``hinfsyn``
-    computes the central, generally proper, controller). ``hinfsyn`` works on the unscaled SI
-    plant, so the LMI's scaling is checked too.
+    computes the central, generally proper, controller), without the coupling margin.
+    ``hinfsyn`` works on the unscaled SI plant, so the LMI's scaling is checked too.
     """
     options = options or SynthesisOptions()
-    channels = channels_for(plant, options)
-    sol, _ = solve_fixed_lambda(plant, weight, lam, channels, options, rho=rho,
-                                strictly_proper=False, robust_perf_only=False)
-    gp, _, _ = generalized_plant(plant, weight, lam, channels, rho=rho)
-    nz, nw = gp.D11.shape
+    channels = channels_for(plant, options, weight_floor(weight))
+    problem = SynthesisProblem(plant, weight, channels, options.time_scale_rad_s, rho=rho)
+    scales = np.full(3, lam)
+    gs = problem.plant(scales)
+    sol = solve_hinf_lmi(gs, np.ones(gs.B1.shape[1], dtype=bool), strictly_proper=False,
+                         margin=0.0, bound=1e6)
+    gp = problem.si_plant(scales)
     P = control.ss(gp.A, np.hstack([gp.B1, gp.B2]), np.vstack([gp.C1, gp.C2]),
                    np.block([[gp.D11, gp.D12], [gp.D21, np.zeros((1, 1))]]))
     try:

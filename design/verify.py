@@ -28,8 +28,10 @@ import scipy.signal
 
 from design.errors import DesignError
 from design.plant import Actuator, Plant
+from design.unmodelled import UnmodelledDynamics
 
-__all__ = ["LoopCheck", "Verification", "verify", "loop_check", "sweep_hz"]
+__all__ = ["LoopCheck", "Verification", "ModeSweep", "verify", "loop_check", "mode_sweep",
+           "sweep_hz"]
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +101,14 @@ class Verification:
     extra: list[LoopCheck] = field(default_factory=list)
 
     @property
+    def box_cases(self) -> list[LoopCheck]:
+        """The members of the coefficient box checked: nominal, vertices, samples."""
+        return [self.nominal, *self.vertices, *self.samples]
+
+    @property
     def cases(self) -> list[LoopCheck]:
-        out = [self.nominal, *self.vertices, *self.samples]
+        """Every loop checked: the box members and the gain-adjusted nominal, if any."""
+        out = self.box_cases
         if self.gain_adjusted is not None:
             out.append(self.gain_adjusted)
         return out
@@ -115,12 +123,15 @@ class Verification:
 
     @property
     def worst_ws(self) -> float:
-        """Worst ``||W S||inf`` over every plant checked (sweep or linfnorm, the larger)."""
-        return max(max(c.ws_norm, c.ws_norm_linf or 0.0) for c in self.cases)
+        """Worst ``||W S||inf`` over the box members checked (sweep or linfnorm, the larger).
+
+        The gain-adjusted nominal is not included: it may lie outside the box, where the
+        synthesis promises nothing (its figures are in :attr:`gain_adjusted`)."""
+        return max(max(c.ws_norm, c.ws_norm_linf or 0.0) for c in self.box_cases)
 
     @property
     def worst_case(self) -> LoopCheck:
-        return max(self.cases, key=lambda c: max(c.ws_norm, c.ws_norm_linf or 0.0))
+        return max(self.box_cases, key=lambda c: max(c.ws_norm, c.ws_norm_linf or 0.0))
 
     @property
     def controller_stable(self) -> bool:
@@ -254,6 +265,10 @@ def loop_check(controller: control.StateSpace, plant: Plant, weight: control.Tra
     S = 1.0 / (1.0 + L)
     ws = np.abs(wr * S)
     ws_norm, ws_peak = _refine_peak(ws_of, f, ws)
+    # the sweep starts above DC, where the supremum may sit (S(0) = 1 since P(0) = 0)
+    ws_dc = float(np.abs(ws_of(np.zeros(1)))[0])
+    if ws_dc > ws_norm:
+        ws_norm, ws_peak = ws_dc, 0.0
     s_norm, _ = _refine_peak(lambda fx: 1.0 / (1.0 + L_of(fx)), f, np.abs(S))
 
     # closed-loop poles of the state-space loop (u = C e, e = -v)
@@ -338,3 +353,163 @@ def verify(controller: control.StateSpace | control.TransferFunction, plant: Pla
     log.info("verified on %d plants: worst ||W S|| = %.4g (%s), all stable: %s",
              len(ver.cases), ver.worst_ws, ver.worst_case.name, ver.all_stable)
     return ver
+
+
+@dataclass(frozen=True)
+class ModeSweep:
+    """The controller against the unmodelled dynamics, member by member.
+
+    Every actuator checked (nominal, the 8 vertices, and any extra ones such as the
+    gain-adjusted nominal) is closed with every secondary mode of the sweep (frequencies across
+    the band, quality factors from ``q_max`` down, in phase and in anti-phase), the delay and
+    the driver pole.
+
+    Attributes
+    ----------
+    cases : int
+        Loops checked.
+    all_stable : bool
+        Every one of them stable (closed-loop poles, the delay by a Pade(3) approximation).
+    worst_phase_margin_deg : float
+        Smallest phase margin over every crossover of every loop [deg].
+    worst_gain_margin_db : float
+        Smallest gain margin over every phase crossover of every loop [dB] (``inf`` if none).
+    worst_case : str
+        The loop with the smallest phase margin (or the first unstable one).
+    max_t_band : float
+        Largest ``|T|`` from half the band's lower edge up, over every loop [-].
+    min_phase_margin_deg : float
+        The requirement [deg].
+    """
+
+    cases: int
+    all_stable: bool
+    worst_phase_margin_deg: float
+    worst_gain_margin_db: float
+    worst_case: str
+    max_t_band: float
+    min_phase_margin_deg: float
+
+    @property
+    def passed(self) -> bool:
+        """Stable everywhere, and the phase margin kept at every crossover."""
+        return self.all_stable and self.worst_phase_margin_deg >= self.min_phase_margin_deg
+
+
+def _margins(f: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Phase margins [deg] at every gain crossover and gain margins [dB] at every phase
+    crossover of each row of ``L`` (sorted grid ``f``); NaN-padded arrays per row."""
+    lm = np.log(np.abs(L))
+    pms = np.full(L.shape[0], np.inf)
+    gms = np.full(L.shape[0], np.inf)
+    r, c = np.nonzero(np.signbit(lm[:, :-1]) != np.signbit(lm[:, 1:]))
+    if r.size:
+        t = lm[r, c] / (lm[r, c] - lm[r, c + 1])
+        Lx = L[r, c] + t * (L[r, c + 1] - L[r, c])
+        pm = 180.0 - np.abs(np.degrees(np.angle(Lx)))
+        np.minimum.at(pms, r, pm)
+    im = L.imag
+    r, c = np.nonzero(np.signbit(im[:, :-1]) != np.signbit(im[:, 1:]))
+    if r.size:
+        t = im[r, c] / (im[r, c] - im[r, c + 1])
+        Lx = L[r, c] + t * (L[r, c + 1] - L[r, c])
+        neg = Lx.real < 0
+        np.minimum.at(gms, r[neg], -20.0 * np.log10(np.abs(Lx[neg])))
+    return pms, gms
+
+
+def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant: Plant,
+               unmodelled: UnmodelledDynamics, *, extra_actuators: list[Actuator] | tuple = (),
+               f_max_hz: float = 250e3) -> ModeSweep:
+    """Close the controller with every member of the unmodelled dynamics (see :class:`ModeSweep`).
+
+    Parameters
+    ----------
+    controller : control.StateSpace or TransferFunction
+        ``C(s)`` [V per m/s], ``u_f = C (v_r - v_m)``.
+    plant : Plant
+        K_v and the coefficient box (its vertices and nominal are checked).
+    unmodelled : UnmodelledDynamics
+        The band, quality factors, modal gain, delay and driver pole.
+    extra_actuators : list of Actuator
+        Further actuators to check (e.g. the gain-adjusted nominal).
+    f_max_hz : float
+        Upper end of the frequency grid [Hz].
+    """
+    C = _as_ss(controller)
+    acts = [("nominal", plant.nominal)] + [(f"vertex {i}", a)
+                                           for i, a in enumerate(plant.vertices())]
+    acts += [(f"actuator k = {a.k:.4g}", a) for a in extra_actuators]
+    base = np.geomspace(1.0, f_max_hz, 1500)
+    Ac, Bc, Cc, Dc = (np.asarray(m, dtype=float) for m in (C.A, C.B, C.C, C.D))
+    pade_num, pade_den = control.pade(unmodelled.delay_s, 3) if unmodelled.delay_s else ([1.], [1.])
+    Ad, Bd, Cd, Dd = (np.atleast_2d(x) for x in scipy.signal.tf2ss(pade_num, pade_den))
+    wc = (2.0 * math.pi * unmodelled.driver_cutoff_hz
+          if unmodelled.driver_cutoff_hz is not None else None)
+    band_lo = unmodelled.band_hz[0]
+    cr_base = _freqresp_ss(C, 2.0 * np.pi * base)
+    worst_pm, worst_gm, worst_case, max_t = math.inf, math.inf, "", 0.0
+    stable_all, first_unstable, cases = True, "", 0
+    for q in unmodelled.q_values(unmodelled.sweep_q):
+        for fm in unmodelled.mode_frequencies_hz():
+            local = fm * (1.0 + np.linspace(-6.0, 6.0, 61) / q)
+            local = local[local > 0]
+            f = np.concatenate([base, local])
+            order = np.argsort(f)
+            f = f[order]
+            cr = np.concatenate([cr_base, _freqresp_ss(C, 2.0 * np.pi * local)])[order]
+            lag = unmodelled.lag(f)
+            for sign in (1.0, -1.0):
+                L = np.vstack([cr * plant.freqresp(f, a) * (
+                    1.0 + unmodelled.mode_ratio(f, a, fm, q, sign)) * lag for _, a in acts])
+                pms, gms = _margins(f, L)
+                mats = np.stack([_mode_loop_matrix(plant.kv, a, unmodelled, fm, q, sign, wc,
+                                                   (Ad, Bd, Cd, Dd), (Ac, Bc, Cc, Dc))
+                                 for _, a in acts])
+                poles_re = np.max(np.linalg.eigvals(mats).real, axis=1)
+                max_t = max(max_t, float(np.abs(L / (1.0 + L))[:, f >= band_lo / 2.0].max()))
+                for j, (name, _) in enumerate(acts):
+                    cases += 1
+                    if poles_re[j] < 0.0 and pms[j] >= worst_pm and stable_all:
+                        worst_gm = min(worst_gm, float(gms[j]))
+                        continue
+                    label = (f"{name}, mode {fm / 1e3:.2f} kHz Q {q:.3g} "
+                             f"{'in phase' if sign > 0 else 'anti-phase'}")
+                    if poles_re[j] >= 0.0 and stable_all:
+                        stable_all, first_unstable = False, label
+                    if pms[j] < worst_pm:
+                        worst_pm, worst_case = float(pms[j]), label
+                    worst_gm = min(worst_gm, float(gms[j]))
+    sweep = ModeSweep(cases, stable_all, worst_pm, worst_gm,
+                      worst_case if stable_all else first_unstable, max_t,
+                      unmodelled.min_phase_margin_deg)
+    log.info("mode sweep: %d loops, stable %s, worst phase margin %.1f deg (%s)", cases,
+             stable_all, worst_pm, sweep.worst_case)
+    return sweep
+
+
+def _mode_loop_matrix(kv: float, a: Actuator, um: UnmodelledDynamics, fm: float, q: float,
+                      sign: float, wc: float | None, delay: tuple, ctrl: tuple) -> np.ndarray:
+    """Closed-loop state matrix: controller -> delay -> driver -> (actuator + mode) -> -v."""
+    Ad, Bd, Cd, Dd = delay
+    Ac, Bc, Cc, Dc = ctrl
+    wm = 2.0 * math.pi * fm
+    gm = sign * um.mode_gain * a.k
+    # plant from the current i to v: rigid body [xi, xi'] and mode [eta, eta']
+    Ap = np.array([[0.0, 1.0, 0.0, 0.0], [-a.beta, -a.alpha, 0.0, 0.0],
+                   [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -wm * wm, -wm / q]])
+    Bp = np.array([[0.0], [1.0], [0.0], [1.0]])
+    Cp = np.array([[0.0, a.k, 0.0, gm]])
+    if wc is not None:  # driver state i: i' = wc (kv u_d - i)
+        Ap = np.block([[Ap, Bp], [np.zeros((1, 4)), -wc * np.ones((1, 1))]])
+        Bp = np.vstack([np.zeros((4, 1)), [[wc * kv]]])
+        Cp = np.hstack([Cp, np.zeros((1, 1))])
+    else:
+        Bp = Bp * kv
+    # delay in front of the plant: u -> delay -> plant
+    nd = Ad.shape[0]
+    Ag = np.block([[Ap, Bp @ Cd], [np.zeros((nd, Ap.shape[0])), Ad]])
+    Bg = np.vstack([Bp @ Dd, Bd])
+    Cg = np.hstack([Cp, np.zeros((1, nd))])
+    # u = C e, e = -v
+    return np.block([[Ag - Bg @ Dc @ Cg, Bg @ Cc], [-Bc @ Cg, Ac]])

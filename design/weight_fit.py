@@ -86,11 +86,25 @@ def objective_band(req: LoopGainRequirement) -> tuple[float, float]:
     return float(req.freq_hz.min()) / 10.0, float(req.freq_hz.max()) * 10.0
 
 
-def _log_mag(theta: np.ndarray, n: int, w: np.ndarray) -> np.ndarray:
-    lg, lz, lp = theta[0], theta[1:n], theta[n:2 * n]
+def real_root_log_mag(theta: np.ndarray, n_zeros: int, w: np.ndarray) -> np.ndarray:
+    """``ln |G(j w)|`` of ``G(s) = g prod (s + z_i) / prod (s + p_i)`` with
+    ``theta = [ln g, ln z_1..ln z_nz, ln p_1..]`` (real, positive roots) at ``w`` [rad/s]."""
+    lg, lz, lp = theta[0], theta[1:1 + n_zeros], theta[1 + n_zeros:]
     s = 1j * w[:, None]
     return (lg + np.sum(np.log(np.abs(s + np.exp(lz)[None, :])), axis=1)
             - np.sum(np.log(np.abs(s + np.exp(lp)[None, :])), axis=1))
+
+
+def real_root_tf(theta: np.ndarray, n_zeros: int) -> control.TransferFunction:
+    """The transfer function of a :func:`real_root_log_mag` parameter vector."""
+    z, p = np.exp(theta[1:1 + n_zeros]), np.exp(theta[1 + n_zeros:])
+    g = float(np.exp(theta[0]))
+    num = g * np.poly(-z) if z.size else np.array([g])
+    return control.tf(np.real(num), np.real(np.poly(-p)))
+
+
+def _log_mag(theta: np.ndarray, n: int, w: np.ndarray) -> np.ndarray:
+    return real_root_log_mag(theta, n - 1, w)
 
 
 def _log_dc(theta: np.ndarray, n: int) -> float:
@@ -166,8 +180,7 @@ def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 
     z = np.exp(th[1:n])
     p = np.exp(th[n:2 * n])
     g = float(np.exp(th[0]))
-    num = g * np.poly(-z) if z.size else np.array([g])
-    wtf = control.tf(np.real(num), np.real(np.poly(-p)))
+    wtf = real_root_tf(th, n - 1)
     ratio = np.abs(np.squeeze(wtf(1j * w_k))) / pts.l_min
     fit = WeightFit(wtf, np.sort(z), np.sort(p), g, weight_objective(wtf, f_lo, f_hi),
                     float(ratio.min()))
