@@ -82,6 +82,30 @@ def zpk_response(zeros: np.ndarray, poles: np.ndarray, gain: float,
     return gain * num / den
 
 
+def _conjugate_symmetric(roots: np.ndarray, tol: float = 1e-8) -> np.ndarray:
+    """The roots of a real polynomial, made exactly conjugate-symmetric.
+
+    Numerical eigenvalue and zero solvers return pairs that are conjugate only to rounding
+    (and, for a nearly defective matrix, not even to 1e-10); each root with a visible imaginary
+    part is matched with the nearest conjugate of another one and both are replaced by their
+    mean, the near-real ones are made real."""
+    r = np.asarray(roots, dtype=complex).copy()
+    scale = np.maximum(np.abs(r), 1.0)
+    real = np.abs(r.imag) <= tol * scale
+    out = list(r[real].real.astype(complex))
+    rest = list(r[~real])
+    while rest:
+        a = rest.pop(0)
+        if not rest:
+            out.append(complex(a.real, 0.0))
+            break
+        j = int(np.argmin([abs(b - np.conj(a)) for b in rest]))
+        b = rest.pop(j)
+        m = 0.5 * (a + np.conj(b))
+        out.extend([m, np.conj(m)])
+    return np.asarray(out, dtype=complex)
+
+
 def continuous_zpk(system: control.LTI) -> tuple[np.ndarray, np.ndarray, float]:
     """Zeros, poles and zpk gain of a continuous SISO system, via its state space (better
     conditioned than polynomial roots for high-gain, wide-band controllers)."""
@@ -95,6 +119,11 @@ def continuous_zpk(system: control.LTI) -> tuple[np.ndarray, np.ndarray, float]:
     z = control.zeros(ss) if ss.nstates else np.zeros(0)
     z = np.asarray(z, dtype=complex)
     z = z[np.isfinite(z)]
+    # a zero a million times beyond every pole is the numerical image of a vanishing leading
+    # coefficient (relative degree one more), not a dynamic of the controller
+    far = 1e6 * max(1.0, float(np.max(np.abs(p)))) if p.size else np.inf
+    z = _conjugate_symmetric(z[np.abs(z) < far])
+    p = _conjugate_symmetric(np.asarray(p, dtype=complex))
     # gain: match the response at a frequency away from all roots
     s0 = 1j * (1.0 + float(np.max(np.abs(np.concatenate([p, z, [1.0]])))))
     h = complex(np.squeeze(ss(s0)))

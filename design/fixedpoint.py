@@ -13,7 +13,9 @@ LSB). Internal signals are integers with ``signal_frac`` fractional bits, in v_m
 
 from __future__ import annotations
 
+import itertools
 import logging
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -289,11 +291,22 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
     """Realize a discrete controller ``C_phys(z)`` in the board's integer format.
 
     The poles are paired with their nearest zeros into second-order sections (scipy's
-    ``zpk2sos``: poles nearest the unit circle last, where their large gain meets the smallest
-    signals). Each section is scaled so that the peak frequency gain from the cascade input to
-    its output is 1 (L-infinity scaling); the overall gain goes to the gain register. Each
-    numerator gets the shift that brings its largest coefficient into (1, 2], so that small
-    numerators keep their precision; denominators are rounded directly.
+    ``zpk2sos``). Every order of the sections is realized, and the one whose integer
+    arithmetic follows its own coefficients most closely on a small multi-tone error wins
+    (:func:`arithmetic_fidelity`; at 500 kHz the order changes that error several-fold, and no
+    linear noise figure predicts the deadbands). Each section is scaled so that the peak
+    frequency gain from the cascade input to its output is 1 (L-infinity scaling), then every
+    section signal is lifted by the headroom the word leaves for an error of
+    ``input_peak_lsb`` (a power of two, keeping one bit of margin on the l1 gains); the
+    overall gain goes to the gain register. Each numerator gets the shift that brings its
+    largest coefficient into (1, 2], so that small numerators keep their precision;
+    denominators are rounded directly.
+
+    Why the headroom matters: at 500 kHz a controller pole at tens of Hz sits within 1e-3 of
+    z = 1, and a DF1 section rounds its output every tick. A section whose per-tick increment
+    ``N(1) x`` is below half an LSB never leaves zero (a deadband): with unit scaling that
+    swallowed errors of several converter LSB. Lifting the signals by ``2^h`` shrinks the
+    deadband by the same factor; :func:`arithmetic_fidelity` measures what remains.
 
     Parameters
     ----------
@@ -304,8 +317,9 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
     fmt : BoardFormat
         The board's format.
     input_peak_lsb : float, optional
-        Error amplitude to size the margin for, v_m-ADC LSB; default ``2**adc_bits`` (the
-        reference and a full-scale v_m of opposite signs).
+        Largest error the cascade must carry linearly, v_m-ADC LSB (larger ones saturate
+        its int32 signals); default ``2**adc_bits`` (the reference and a full-scale v_m of
+        opposite signs).
 
     Returns
     -------
@@ -327,7 +341,31 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         raise FixedPointError(f"controller gain {k!r} is zero or not finite")
     n_imp = _impulse_length(p)
     k_code = k * fmt.code_per_phys
-    sos = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    base = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    candidates, errors = [], []
+    for order in itertools.permutations(range(base.shape[0])):
+        try:
+            candidates.append(_realize_ordered(base[list(order)], k_code, fmt,
+                                               float(input_peak_lsb), n_imp))
+        except FixedPointError as exc:
+            errors.append(exc)
+    if not candidates:
+        raise errors[0]
+    if len(candidates) == 1:
+        best = candidates[0]
+    else:
+        fid = _fidelity_many([c.controller for c in candidates], seconds=0.02,
+                             freqs_hz=(60.0, 120.0, 360.0, 1000.0))
+        best = candidates[int(np.argmin(fid))]
+    log.info("realized %d sections: margins signal %.1f, coef %.1f, gain %.1f bits",
+             best.controller.n_sections, best.signal_margin_bits, best.coef_margin_bits,
+             best.gain_margin_bits)
+    return best
+
+
+def _realize_ordered(sos: np.ndarray, k_code: float, fmt: BoardFormat, input_peak_lsb: float,
+                     n_imp: int) -> Realization:
+    """:func:`realize` for one order of the sections."""
     peaks, _ = _prefix_gains(sos, 16)
     scaled = sos.copy()
     prev = 1.0
@@ -335,6 +373,15 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         scaled[i, 0:3] *= prev / m
         prev = m
     register = k_code * peaks[-1]
+    # use the word's headroom: lift every section's signal by 2^h so that an error of
+    # input_peak_lsb still fits (worst case, l1 gains) with one bit to spare
+    _, l1 = _prefix_gains(scaled, n_imp)
+    headroom = math.floor(math.log2(fmt.signal_limit_lsb / (input_peak_lsb * float(np.max(l1))))
+                          - 1.0)
+    headroom = int(np.clip(headroom, 0, fmt.shift_max))
+    if headroom:
+        scaled[0, 0:3] *= 2.0**headroom
+        register /= 2.0**headroom
     if abs(register) < 1.0:
         # Keep the register's 16 fractional bits meaningful: move the gain into the last section.
         scaled[-1, 0:3] *= register
@@ -371,7 +418,7 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
     peak_gain, l1_gain = _prefix_gains(qsos, n_imp)
     worst = input_peak_lsb * float(np.max(l1_gain))
     coef_max = float(np.max(np.abs(sections))) / fmt.one
-    result = Realization(
+    return Realization(
         controller=q,
         input_peak_lsb=float(input_peak_lsb),
         section_peak_gain=peak_gain,
@@ -381,10 +428,6 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         gain_margin_bits=float(np.log2(fmt.gain_limit / abs(register))),
         max_coef_error=max_err,
     )
-    log.info("realized %d sections: margins signal %.1f, coef %.1f, gain %.1f bits",
-             q.n_sections, result.signal_margin_bits, result.coef_margin_bits,
-             result.gain_margin_bits)
-    return result
 
 
 class CascadeState:
@@ -503,3 +546,88 @@ def run_cascade(controller: QuantizedController, e: np.ndarray) -> tuple[np.ndar
     for n, v in enumerate(np.asarray(e, dtype=np.int64).tolist()):
         out[n] = step(v)
     return out, st
+
+
+def _multitone(fmt: BoardFormat, amplitude_lsb: float, freqs_hz, seconds: float) -> np.ndarray:
+    n = int(round(seconds * fmt.loop_rate_hz))
+    t = np.arange(n) / fmt.loop_rate_hz
+    e = sum(amplitude_lsb * np.sin(2 * np.pi * fk * t + k) for k, fk in enumerate(freqs_hz))
+    return np.round(e * (1 << fmt.signal_frac)).astype(np.int64)
+
+
+def _cascades(controllers: list[QuantizedController], e: np.ndarray) -> np.ndarray:
+    """The board's integer cascade (as :class:`CascadeState`) for several controllers of one
+    format at once, vectorized across them; DAC codes, shape (len(controllers), len(e)).
+
+    Products stay within int64 for signals inside the int32 range (|b x| < 2^62)."""
+    f = controllers[0].fmt
+    ns = max(c.n_sections for c in controllers)
+    m = len(controllers)
+    B = np.zeros((m, ns, 3), dtype=np.int64)
+    A = np.zeros((m, ns, 2), dtype=np.int64)
+    S = np.zeros((m, ns), dtype=np.int64)
+    for j, c in enumerate(controllers):
+        B[j, :c.n_sections] = c.sections[:, 0:3]
+        A[j, :c.n_sections] = c.sections[:, 3:5]
+        S[j, :c.n_sections] = c.shifts
+        if c.n_sections < ns:  # pass-through sections
+            B[j, c.n_sections:, 0] = f.one
+    gain = np.array([c.gain for c in controllers], dtype=np.int64)
+    rnd = np.int64(1 << (f.coef_frac - 1))
+    lo, hi = np.int64(-(1 << 31)), np.int64((1 << 31) - 1)
+    out_shift = f.gain_frac + f.signal_frac
+    dmax = (1 << (f.dac_bits - 1)) - 1
+    out = np.empty((m, e.size), dtype=np.int64)
+    sp, sn = np.maximum(S, 0), np.maximum(-S, 0)
+    b0, b1, b2 = (np.ascontiguousarray(B[:, :, k].T) for k in range(3))
+    a1, a2 = (np.ascontiguousarray(A[:, :, k].T) for k in range(2))
+    sp, sn = np.ascontiguousarray(sp.T), np.ascontiguousarray(sn.T)
+    x1, x2, y1, y2 = (np.zeros((ns, m), dtype=np.int64) for _ in range(4))
+    out_rnd = np.int64(1 << (out_shift - 1))
+    for n, v in enumerate(e.tolist()):
+        x = np.full(m, v, dtype=np.int64)
+        for i in range(ns):
+            num = ((b0[i] * x + b1[i] * x1[i] + b2[i] * x2[i]) << sp[i]) >> sn[i]
+            y = (num - (a1[i] * y1[i] + a2[i] * y2[i]) + rnd) >> f.coef_frac
+            np.minimum(np.maximum(y, lo, out=y), hi, out=y)
+            x2[i], x1[i], y2[i], y1[i] = x1[i], x, y1[i], y
+            x = y
+        out[:, n] = (gain * x + out_rnd) >> out_shift
+    np.clip(out, -dmax - 1, dmax, out=out)
+    return out
+
+
+def _fidelity_many(controllers: list[QuantizedController], amplitude_lsb: float = 0.5,
+                   freqs_hz=(20.0, 60.0, 120.0, 360.0, 1000.0), seconds: float = 0.05
+                   ) -> np.ndarray:
+    e = _multitone(controllers[0].fmt, amplitude_lsb, freqs_hz, seconds)
+    dac = _cascades(controllers, e)
+    skip = e.size // 5
+    err = np.empty(len(controllers))
+    scale = float(1 << controllers[0].fmt.signal_frac)
+    for j, c in enumerate(controllers):
+        ref = sig.sosfilt(c.sos_code(), e / scale)
+        diff = dac[j, skip:] - ref[skip:]
+        err[j] = np.sqrt(np.mean(diff**2)) / max(np.sqrt(np.mean(ref[skip:] ** 2)), 1e-30)
+    return err
+
+
+def arithmetic_fidelity(controller: QuantizedController, amplitude_lsb: float = 0.5,
+                        freqs_hz: tuple[float, ...] = (20.0, 60.0, 120.0, 360.0, 1000.0),
+                        seconds: float = 0.05) -> float:
+    """Relative rms difference between the board's integer cascade and the same coefficients
+    in floating point, for a small multi-tone error.
+
+    The coefficient check (the quantized loop's ``||W S||``) sees the rounded coefficients but
+    not the arithmetic: rounding every section output every tick, deadbands of sections with
+    poles near z = 1, saturation. This runs the integer cascade on
+    ``sum_k amplitude sin(2 pi f_k t)`` (v_m-ADC LSB: half an LSB per tone by default, the
+    size of a track-following error) and compares it with ``scipy.signal.sosfilt`` of the
+    quantized sections, after the first 20 % of the record.
+
+    Returns
+    -------
+    float
+        ``rms(integer - float) / rms(float)`` [-].
+    """
+    return float(_fidelity_many([controller], amplitude_lsb, freqs_hz, seconds)[0])

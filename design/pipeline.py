@@ -5,6 +5,7 @@ discretization -> fixed point -> quantized check, as one plain-data result (desi
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -13,8 +14,14 @@ import numpy as np
 
 from design.config import DesignConfig
 from design.discretize import tustin
-from design.errors import VerificationError
-from design.fixedpoint import DEFAULT_BOARD, BoardFormat, Realization, realize
+from design.errors import ConfigError, VerificationError
+from design.fixedpoint import (
+    DEFAULT_BOARD,
+    BoardFormat,
+    Realization,
+    arithmetic_fidelity,
+    realize,
+)
 from design.lmin import minimum_loop_gain
 from design.loop import DiscreteLoop, weighted_sensitivity_peak
 from design.synthesis import SynthesisResult, synthesize
@@ -35,6 +42,7 @@ class DesignResult:
     quantized_spectral_radius: float
     prewarp_hz: float
     k_c: float
+    arithmetic_error: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """design.json (keys documented in docs/design_steps.md)."""
@@ -68,6 +76,8 @@ class DesignResult:
                 "ws_float": self.ws_float, "ws_quantized": self.ws_quantized,
                 "relative_change": self.ws_quantized / self.ws_float - 1.0,
                 "spectral_radius": self.quantized_spectral_radius,
+                "arithmetic_error": self.arithmetic_error,
+                "linear_range_lsb": self.realization.input_peak_lsb,
                 "margin_bits": self.realization.margin_bits,
                 "signal_margin_bits": self.realization.signal_margin_bits,
                 "coef_margin_bits": self.realization.coef_margin_bits,
@@ -105,6 +115,13 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
                max_quantized_change: float = 0.01) -> DesignResult:
     """Synthesize, discretize, realize and check.
 
+    ``[discretization]`` keys: ``linear_range_mm_s`` (the largest velocity error the integer
+    cascade carries without saturating, default 12.5 mm/s; the realization lifts its signals
+    into the headroom that leaves, :func:`design.fixedpoint.realize`) and
+    ``max_arithmetic_error`` (largest relative rms difference of the integer arithmetic from
+    its coefficients on a half-LSB multi-tone error, default 0.05,
+    :func:`design.fixedpoint.arithmetic_fidelity`).
+
     Parameters
     ----------
     cfg : DesignConfig
@@ -120,18 +137,22 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
     Raises
     ------
     VerificationError
-        If the quantized loop is unstable or moves ``||W S||inf`` by more than allowed.
+        If the quantized loop is unstable, moves ``||W S||inf`` by more than allowed, or its
+        integer arithmetic strays from its coefficients by more than allowed.
     """
     w = weight if weight is not None else cfg.weight_tf()
     if w is None:
         raise VerificationError("no weight: give [weight] in the configuration or a "
                                 "disturbance estimate to fit one")
+    opts = cfg.section("discretization")
+    linear_mm_s = _positive(opts, "linear_range_mm_s", 12.5)
+    max_arith = _positive(opts, "max_arithmetic_error", 0.05)
     plant = cfg.plant.scaled(k_c) if k_c != 1.0 else cfg.plant
     # the scaled plant's nominal is the gain-adjusted actuator: verified with the box
     syn = synthesize(plant, w, cfg.synthesis)
     prewarp = float(syn.crossover_hz[-1]) if syn.crossover_hz else None
     d = tustin(syn.controller, fmt.loop_rate_hz, prewarp_hz=prewarp)
-    real = realize(d.zeros, d.poles, d.gain, fmt)
+    real, arith = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s, max_arith)
     true_like = plant.tf(driver=True)
     ws_f, _ = weighted_sensitivity_peak(DiscreteLoop(true_like, d, fmt), w)
     lq = DiscreteLoop(true_like, real.controller, fmt)
@@ -141,6 +162,35 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
         raise VerificationError(f"quantized closed loop unstable (spectral radius {rho:.9f})")
     if abs(ws_q / ws_f - 1) > max_quantized_change:
         raise VerificationError(f"quantization moves ||W S||inf from {ws_f:.4f} to {ws_q:.4f}")
-    log.info("design: gamma %.4f, lambda %.4g, ||WS|| float %.4f, quantized %.4f",
-             syn.gamma, syn.lam, ws_f, ws_q)
-    return DesignResult(w, syn, real, ws_f, ws_q, rho, prewarp or 0.0, k_c)
+    log.info("design: gamma %.4f, lambda %.4g, ||WS|| float %.4f, quantized %.4f, "
+             "arithmetic %.2f %%", syn.gamma, syn.lam, ws_f, ws_q, 100 * arith)
+    return DesignResult(w, syn, real, ws_f, ws_q, rho, prewarp or 0.0, k_c, arith)
+
+
+def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float
+                    ) -> tuple[Realization, float]:
+    """Realize with the configured linear range, or a smaller one (halving, down to an eighth)
+    if the integer arithmetic strays more than ``max_arith`` from the coefficients: a smaller
+    range leaves more headroom to lift the signals above the sections' deadbands, at the cost
+    of saturating earlier on a large error (logged)."""
+    arith = math.inf
+    for k in range(4):
+        real = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k)
+        arith = arithmetic_fidelity(real.controller)
+        if arith <= max_arith:
+            if k:
+                log.warning("fixed point: linear range lowered to %.3g mm/s (1/%d of the "
+                            "configured) to keep the integer arithmetic within %.0f %%",
+                            linear_lsb / 2**k * fmt.vm_lsb_m_s * 1e3, 2**k, 100 * max_arith)
+            return real, arith
+    raise VerificationError(
+        f"the board's integer arithmetic strays {arith:.1%} from the controller's "
+        f"coefficients on a half-LSB error (limit {max_arith:.0%}) even with an eighth of "
+        "[discretization] linear_range_mm_s: the controller needs a board with more signal bits")
+
+
+def _positive(table: dict[str, Any], key: str, default: float) -> float:
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ConfigError(f"discretization.{key} must be a number > 0, got {value!r}")
+    return float(value)

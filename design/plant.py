@@ -141,8 +141,8 @@ class NormBounded:
     kv: float
     names: tuple[str, ...] = ("k", "alpha", "beta")
 
-    def split(self, state_scale: np.ndarray | None = None, time_scale: float = 1.0
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def split(self, state_scale: np.ndarray | None = None, time_scale: float = 1.0,
+              input_gain: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(H, E, F)`` with each product split evenly in scaled coordinates.
 
         Parameters
@@ -151,15 +151,18 @@ class NormBounded:
             ``x = diag(state_scale) x_s``.
         time_scale : float
             Time unit ``1 / time_scale`` [s]; the state derivative is divided by it.
+        input_gain : float
+            The input the split is made for is ``u = i / input_gain`` (``kv`` for the driver
+            voltage); 1 for the current.
 
         Returns
         -------
         H : ndarray (2, 3), E : ndarray (3, 2), F : ndarray (3, 1)
-            In the scaled coordinates: ``x_s' = ... + H p``, ``q = E x_s + F i``.
+            In the scaled coordinates: ``x_s' = ... + H p``, ``q = E x_s + F u``.
         """
         d = np.ones(2) if state_scale is None else np.asarray(state_scale, dtype=float)
         col = self.columns / d[:, None] / time_scale
-        row = np.hstack([self.rows[:, :2] * d[None, :], self.rows[:, 2:]])
+        row = np.hstack([self.rows[:, :2] * d[None, :], self.rows[:, 2:] * input_gain])
         H = np.zeros((2, 3))
         EF = np.zeros((3, 3))
         for c in range(3):
