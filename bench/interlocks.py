@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import CheckFailed
+from bench.seek_test import BOARD_DEFAULT_PEAK_M_S
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +55,8 @@ class InterlockError(CheckFailed):
 
 @dataclass(frozen=True)
 class SeekSpec:
-    """The seek the current interlock simulates.
+    """The seek the current interlock simulates (:func:`bench.seek_test.interlock_spec` builds
+    the one of a seek test on a board; the defaults are the board's own profile).
 
     Attributes
     ----------
@@ -70,7 +72,7 @@ class SeekSpec:
 
     tracks: int = 200
     track_pitch_m: float = 0.74e-6
-    peak_velocity_m_s: float = 0.060
+    peak_velocity_m_s: float = BOARD_DEFAULT_PEAK_M_S
     current_limit_a: float = 0.5
 
 

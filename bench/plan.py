@@ -1,6 +1,7 @@
 """What a bench run measures and how: read from the design configuration's ``[gain_adjustment]``,
-``[estimation]`` and ``[seek]`` tables (docs/run.md lists every key), with command-line
-overrides. Unknown keys and wrong types are a one-line error naming the key."""
+``[estimation]`` and ``[seek]`` tables (docs/run.md lists every key; the seek test's table is
+read by :mod:`bench.seek_test`, which owns it), with command-line overrides. Unknown keys and
+wrong types are a one-line error naming the key."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from bench.errors import UsageError
-from bench.seek_test import SeekPlan
+from bench.seek_test import SeekPlan, plan_from_config
 
 
 @dataclass(frozen=True)
@@ -77,17 +78,6 @@ class RunPlan:
     seek: SeekPlan = field(default_factory=SeekPlan)
 
 
-_SEEK_KEYS = {"tracks": int, "peak_velocity_mm_s": float, "decimation": int,
-              "arrival_ms": float, "follow_rotations": int, "hold_rotations": int,
-              "harmonics": int}
-
-
-#: Peak velocity of the seek test's reference profile (mm/s) unless [seek] says otherwise: a
-#: 200-track move in 19.7 ms, which a one-degree-of-freedom velocity loop at the paper's
-#: bandwidth follows to within the tolerance at arrival (docs/run.md); 0 takes the board's.
-DEFAULT_SEEK_PEAK_MM_S = 15.0
-
-
 def _convert(table: str, key: str, value: Any, kind: type) -> Any:
     if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
         return float(value)
@@ -115,24 +105,12 @@ def _dataclass_from(table: str, cls: type, values: dict[str, Any]) -> Any:
     return cls(**out)
 
 
-def run_plan(cfg, tolerance_m_s: float, design_limit_m_s: float) -> RunPlan:
-    """The plan from a :class:`design.config.DesignConfig` (its delegated tables)."""
+def run_plan(cfg) -> RunPlan:
+    """The plan from a :class:`design.config.DesignConfig` (its delegated tables; the seek
+    test's plan and limits from :func:`bench.seek_test.plan_from_config`)."""
     adjust = _dataclass_from("gain_adjustment", AdjustPlan, cfg.section("gain_adjustment"))
     estimate = _dataclass_from("estimation", EstimatePlan, cfg.section("estimation"))
-    seek_raw = cfg.section("seek")
-    for key, value in seek_raw.items():
-        if key not in _SEEK_KEYS:
-            raise UsageError(f"[seek] unknown key {key!r}; known: {', '.join(_SEEK_KEYS)}")
-        seek_raw[key] = _convert("seek", key, value, _SEEK_KEYS[key])
-    peak = seek_raw.get("peak_velocity_mm_s", DEFAULT_SEEK_PEAK_MM_S)
-    seek = SeekPlan(tracks=seek_raw.get("tracks", 200),
-                    peak_velocity_m_s=peak * 1e-3 if peak else None,
-                    decimation=seek_raw.get("decimation", 25),
-                    arrival_s=seek_raw.get("arrival_ms", 1.0) * 1e-3,
-                    follow_rotations=seek_raw.get("follow_rotations", 4),
-                    hold_rotations=seek_raw.get("hold_rotations", 1),
-                    harmonics=seek_raw.get("harmonics", 16),
-                    tolerance_m_s=tolerance_m_s, design_limit_m_s=design_limit_m_s)
+    seek = plan_from_config(cfg)
     for name, value in (("[estimation] disks", estimate.disks),
                         ("[estimation] decimation", estimate.decimation),
                         ("[gain_adjustment] decimation", adjust.decimation),

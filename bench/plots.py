@@ -343,79 +343,143 @@ def plot_lmin_weight(
     return _save(fig, path)
 
 
-def plot_seek(
-    path: str | os.PathLike[str],
-    time_s: Any,
-    velocity_m_s: Any,
-    reference_m_s: Any,
-    *,
-    tolerance_m_s: float,
-    design_limit_m_s: float,
-    error_m_s: Any = None,
-    window_s: tuple[float, float] | None = None,
-    title: str = "Seek test",
-) -> Path:
-    """Measured seek velocity and its velocity error (paper Fig. 11).
+def _seek_data(name: str, score: Any) -> dict[str, Any]:
+    """The arrays and checks of a :class:`bench.seek_test.SeekScore`, checked for drawing."""
+    try:
+        t = _vector(f"{name}.time_s", score.time_s)
+        n = t.size
+        data = {
+            "t": t,
+            "vm": _vector(f"{name}.velocity_m_s", score.velocity_m_s, length=n),
+            "vr": _vector(f"{name}.reference_m_s", score.reference_m_s, length=n),
+            "e": _vector(f"{name}.error_m_s", score.error_m_s, length=n),
+            "end": int(score.profile_end), "stop": int(score.arrival_end),
+            "checks": {c.key: c for c in score.checks},
+            "f_h": np.asarray(score.harmonic_hz, dtype=float),
+            "a_h": np.asarray(score.harmonic_error_m_s, dtype=float),
+            "passed": bool(score.passed),
+        }
+    except AttributeError as exc:
+        raise PlotError(f"{name}: not a scored seek test ({exc})") from None
+    if not 0 < data["end"] < data["stop"] <= n:
+        raise PlotError(f"{name}: the arrival window [{data['end']}, {data['stop']}) does not "
+                        f"lie in the {n}-sample capture")
+    missing = {"tracking_error_mm_s", "max_error_mm_s", "residual_mm_s"} - set(data["checks"])
+    if missing:
+        raise PlotError(f"{name}: the score lacks the check(s) {', '.join(sorted(missing))}")
+    for c in data["checks"].values():
+        _positive_scalar(f"{name} limit of {c.label}", c.limit_m_s)
+    if data["f_h"].shape != data["a_h"].shape:
+        raise PlotError(f"{name}: {data['f_h'].size} harmonic frequencies but "
+                        f"{data['a_h'].size} amplitudes")
+    return data
+
+
+def _verdict_text(c: Any) -> str:
+    """``"2.47 mm/s > 1 mm/s: FAIL"`` for a check."""
+    sign = "≤" if c.passed else ">"
+    return (f"{c.value_m_s * MM_PER_M:.3g} mm/s {sign} {c.spec.limit} "
+            f"{c.limit_m_s * MM_PER_M:.3g} mm/s: {'pass' if c.passed else 'FAIL'}")
+
+
+def _title(title: str, passed: bool, failed: Sequence[str]) -> tuple[str, str]:
+    if passed:
+        return f"{title}: PASS", _COLORS["third"]
+    return f"{title}: FAIL ({', '.join(failed)})", _COLORS["second"]
+
+
+def plot_seek(path: str | os.PathLike[str], score: Any, *, title: str = "Seek test") -> Path:
+    """A scored seek test as the paper's Fig. 11, with the limits its verdict used.
+
+    Three panels: the measured velocity against the reference; the velocity error during the
+    move and at arrival against ±tolerance (the worst point of each window marked and
+    labelled with its figure, limit and verdict; the trace after the arrival window, which is
+    not scored, in grey); the track-following error at each rotation harmonic against v_emx
+    (eq. 12). The title carries the verdict and names the failed checks.
 
     Parameters
     ----------
     path : path-like
         The PNG to write.
-    time_s, velocity_m_s, reference_m_s : array_like
-        Time in s, the measured velocity v_m and the reference v_r in m/s.
-    tolerance_m_s : float
-        The tolerable velocity error in m/s (the paper's 1.0 mm/s).
-    design_limit_m_s : float
-        The design limit v_emx in m/s (the paper's 1/3 of the tolerance).
-    error_m_s : array_like, optional
-        The velocity error in m/s; by default ``v_r - v_m``.
-    window_s : (float, float), optional
-        The time window in s over which the seek is scored; shaded, and the peak error in it
-        is annotated.
+    score : bench.seek_test.SeekScore
+        The scored seek test (SI units); its checks give the figures, the limits and the
+        verdicts drawn, so the figure cannot disagree with the verdict.
     title : str
-        Figure title.
+        Figure title (the verdict is appended).
     """
-    t = _vector("time_s", time_s)
-    vm = _vector("velocity_m_s", velocity_m_s, length=t.size)
-    vr = _vector("reference_m_s", reference_m_s, length=t.size)
-    e = vr - vm if error_m_s is None else _vector("error_m_s", error_m_s, length=t.size)
-    tol = _positive_scalar("tolerance_m_s", tolerance_m_s)
-    lim = _positive_scalar("design_limit_m_s", design_limit_m_s)
-    t_ms = t * MS_PER_S
-    fig, (ax_v, ax_e) = _figure(2, height=6.4, ratios=(1.0, 1.0))
-    ax_v.plot(t_ms, vr * MM_PER_M, color=_COLORS["ref"], linewidth=1.0, linestyle="--",
+    d = _seek_data("score", score)
+    t_ms = d["t"] * MS_PER_S
+    e_mm = d["e"] * MM_PER_M
+    end, stop = d["end"], d["stop"]
+    tracking, harmonic, residual = (d["checks"][k] for k in (
+        "tracking_error_mm_s", "max_error_mm_s", "residual_mm_s"))
+    tol = tracking.limit_m_s
+    fig, (ax_v, ax_e, ax_h) = _figure(3, height=9.4, sharex=False, ratios=(1.0, 1.1, 0.8))
+    ax_e.sharex(ax_v)
+    ax_v.plot(t_ms, d["vr"] * MM_PER_M, color=_COLORS["ref"], linewidth=1.0, linestyle="--",
               label="reference v_r")
-    ax_v.plot(t_ms, vm * MM_PER_M, color=_COLORS["main"], linewidth=0.9, label="measured v_m")
+    ax_v.plot(t_ms, d["vm"] * MM_PER_M, color=_COLORS["main"], linewidth=0.9,
+              label="measured v_m (bias removed)")
     ax_v.set_ylabel("velocity [mm/s]")
     ax_v.legend(fontsize=8, loc="upper right")
-    ax_v.set_title(title, fontsize=11)
-    ax_e.plot(t_ms, e * MM_PER_M, color=_COLORS["main"], linewidth=0.8, label="error v_r - v_m")
+    text, color = _title(title, d["passed"], [c.label for c in score.failed])
+    ax_v.set_title(text, fontsize=11, color=color)
+
+    ax_e.plot(t_ms[:stop], e_mm[:stop], color=_COLORS["main"], linewidth=0.8,
+              label="error v_r - v_m, scored")
+    if stop < t_ms.size:
+        ax_e.plot(t_ms[stop - 1:], e_mm[stop - 1:], color="#9aa0a8", linewidth=0.8,
+                  label="after arrival (not scored in time; see the harmonics)")
     for sign in (1, -1):
         ax_e.axhline(sign * tol * MM_PER_M, color=_COLORS["tol"], linewidth=1.2, linestyle="--",
-                     label=f"tolerance ±{tol * MM_PER_M:.3g} mm/s" if sign > 0 else None)
-        ax_e.axhline(sign * lim * MM_PER_M, color=_COLORS["limit"], linewidth=1.0,
-                     linestyle=":", label=f"design limit ±{lim * MM_PER_M:.3g} mm/s"
-                     if sign > 0 else None)
-    scored = np.ones_like(t, dtype=bool)
-    if window_s is not None:
-        t0, t1 = (float(x) for x in window_s)
-        if not t0 < t1:
-            raise PlotError(f"window_s must be (start, end) with start < end, got {window_s}")
-        scored = (t >= t0) & (t <= t1)
-        for ax in (ax_v, ax_e):
-            ax.axvspan(t0 * MS_PER_S, t1 * MS_PER_S, color=_COLORS["band"], alpha=0.15,
-                       label="scored window" if ax is ax_e else None)
-    if np.any(scored):
-        i = np.flatnonzero(scored)[int(np.argmax(np.abs(e[scored])))]
-        ax_e.plot([t_ms[i]], [e[i] * MM_PER_M], "o", color=_COLORS["second"], markersize=5,
-                  label=f"max |error| {abs(e[i]) * MM_PER_M:.3g} mm/s")
-    span = max(1.6 * tol, 1.15 * float(np.max(np.abs(e[scored]))) if np.any(scored) else 0.0)
-    ax_e.set_ylim(-span * MM_PER_M, span * MM_PER_M)
+                     label=f"±tolerance {tol * MM_PER_M:.3g} mm/s" if sign > 0 else None)
+    for ax in (ax_v, ax_e):
+        ax.axvspan(t_ms[end], t_ms[stop - 1], color=_COLORS["band"], alpha=0.25,
+                   label="arrival window" if ax is ax_e else None)
+    i_move = int(np.argmax(np.abs(e_mm[:stop])))
+    i_arr = end + int(np.argmax(np.abs(e_mm[end:stop])))
+    ax_e.plot([t_ms[i_move]], [e_mm[i_move]], "o", markersize=6, markerfacecolor="none",
+              markeredgecolor=_COLORS["second"] if not tracking.passed else _COLORS["third"],
+              markeredgewidth=1.5,
+              label=f"tracking error during the move {_verdict_text(tracking)}")
+    ax_e.plot([t_ms[i_arr]], [e_mm[i_arr]], "s", markersize=5,
+              color=_COLORS["second"] if not residual.passed else _COLORS["third"],
+              label=f"residual at arrival {_verdict_text(residual)}")
+    span = max(1.6 * tol * MM_PER_M, 1.12 * float(np.max(np.abs(e_mm))))
+    ax_e.set_ylim(-span, span)
     ax_e.set_xlim(float(t_ms.min()), float(t_ms.max()))
     ax_e.set_xlabel("time [ms]")
     ax_e.set_ylabel("velocity error [mm/s]")
-    ax_e.legend(fontsize=8, loc="upper right", ncol=2)
+    # below the panel: inside it would hide part of the trace it explains
+    ax_e.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2,
+                frameon=False)
+
+    _harmonic_panel(ax_h, [("", d)], harmonic.limit_m_s)
     return _save(fig, path)
+
+
+def _harmonic_panel(ax: Any, items: Sequence[tuple[str, dict[str, Any]]],
+                    v_emx_m_s: float) -> None:
+    """Bars of the track-following error at each rotation harmonic against v_emx."""
+    colors = [_COLORS["main"], _COLORS["second"], _COLORS["third"], "#8e44ad"]
+    width = 0.8 / len(items)
+    top = v_emx_m_s * MM_PER_M
+    for j, (label, d) in enumerate(items):
+        c = d["checks"]["max_error_mm_s"]
+        n = np.arange(1, d["a_h"].size + 1)
+        amp = d["a_h"] * MM_PER_M
+        name = f"{label}: " if label else ""
+        ax.bar(n + (j - (len(items) - 1) / 2) * width, amp, width=width * 0.95,
+               color=colors[j % len(colors)], alpha=0.85,
+               label=f"{name}track-following error at a harmonic, max {_verdict_text(c)}")
+        if amp.size:
+            top = max(top, float(amp.max()))
+    ax.axhline(v_emx_m_s * MM_PER_M, color=_COLORS["limit"], linewidth=1.2, linestyle=":",
+               label=f"v_emx {v_emx_m_s * MM_PER_M:.3g} mm/s (eq. 12)")
+    ax.set_ylim(0.0, 1.25 * top)
+    ax.set_xlabel("rotation harmonic")
+    ax.set_ylabel("|V_e| [mm/s]")
+    ax.legend(fontsize=7.5, loc="upper right")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -645,72 +709,64 @@ def plot_gain_adjustment(
 
 def plot_seek_comparison(
     path: str | os.PathLike[str],
-    time_s: Any,
-    errors_m_s: Mapping[str, Any],
+    scores: Mapping[str, Any],
     *,
-    tolerance_m_s: float,
-    design_limit_m_s: float,
-    window_s: tuple[float, float] | None = None,
-    title: str = "Velocity error of two controllers",
+    title: str = "Seek test: designed loop and the paper's controller (16)",
 ) -> Path:
-    """Velocity errors of several controllers on the same seek and disk, against the limits.
+    """Several controllers' seek tests on the same board and disk, scored the same way.
+
+    Two panels: each controller's velocity error against ±tolerance, the legend giving its
+    tracking error and residual with their verdicts (each trace drawn over its own scored
+    window); the track-following error at each rotation harmonic against v_emx.
 
     Parameters
     ----------
     path : path-like
         The PNG to write.
-    time_s : array_like
-        Time in s.
-    errors_m_s : mapping label -> array_like
-        Velocity error v_r - v_m in m/s of each controller (e.g. ``"designed"`` and
-        ``"paper (16)"``); the legend states each one's peak |error| in the scored window.
-    tolerance_m_s, design_limit_m_s : float
-        Tolerance and design limit in m/s.
-    window_s : (float, float), optional
-        The scored window in s (shaded); by default the whole trace.
+    scores : mapping label -> bench.seek_test.SeekScore
+        The scored seek tests (e.g. ``"designed"`` and ``"paper's (16)"``); all must have
+        been scored against the same limits.
     title : str
         Figure title.
     """
-    t = _vector("time_s", time_s)
-    if not errors_m_s:
-        raise PlotError("errors_m_s is empty: nothing to compare")
-    tol = _positive_scalar("tolerance_m_s", tolerance_m_s)
-    lim = _positive_scalar("design_limit_m_s", design_limit_m_s)
-    scored = np.ones_like(t, dtype=bool)
-    if window_s is not None:
-        t0, t1 = (float(x) for x in window_s)
-        if not t0 < t1:
-            raise PlotError(f"window_s must be (start, end) with start < end, got {window_s}")
-        scored = (t >= t0) & (t <= t1)
-        if not np.any(scored):
-            raise PlotError(f"window_s {window_s} holds no sample of time_s")
-    fig, (ax,) = _figure(1, height=4.6)
+    if not scores:
+        raise PlotError("scores is empty: nothing to compare")
+    items = [(label, _seek_data(f"scores[{label!r}]", sc)) for label, sc in scores.items()]
+    limits = {(d["checks"]["tracking_error_mm_s"].limit_m_s,
+               d["checks"]["max_error_mm_s"].limit_m_s) for _, d in items}
+    if len(limits) != 1:
+        raise PlotError("the seek tests were scored against different limits; they cannot "
+                        "share one figure")
+    tol, v_emx = limits.pop()
+    fig, (ax, ax_h) = _figure(2, height=7.2, sharex=False, ratios=(1.3, 0.8))
     colors = [_COLORS["main"], _COLORS["second"], _COLORS["third"], "#8e44ad"]
     peak = 0.0
-    # draw the largest error first so the smaller one stays visible on top
-    items = [(label, _vector(f"errors_m_s[{label!r}]", e, length=t.size))
-             for label, e in errors_m_s.items()]
-    order = sorted(range(len(items)), key=lambda i: -float(np.max(np.abs(items[i][1][scored]))))
-    for i in order:
-        label, e = items[i]
-        worst = float(np.max(np.abs(e[scored])))
-        peak = max(peak, worst)
-        ax.plot(t * MS_PER_S, e * MM_PER_M, color=colors[i % len(colors)], linewidth=0.9,
-                label=f"{label}: max |error| {worst * MM_PER_M:.3g} mm/s", zorder=2 + i)
+    # the largest error first, so that the smaller one stays visible on top
+    order = sorted(range(len(items)), key=lambda i: -float(np.max(np.abs(
+        items[i][1]["e"][:items[i][1]["stop"]]))))
+    for z, i in enumerate(order):
+        label, d = items[i]
+        stop = d["stop"]
+        e_mm = d["e"][:stop] * MM_PER_M
+        peak = max(peak, float(np.max(np.abs(e_mm))))
+        tr, res = d["checks"]["tracking_error_mm_s"], d["checks"]["residual_mm_s"]
+        ax.plot(d["t"][:stop] * MS_PER_S, e_mm, color=colors[i % len(colors)], linewidth=0.9,
+                zorder=2 + z, label=f"{label}: tracking {_verdict_text(tr)}; residual "
+                                    f"{res.value_m_s * MM_PER_M:.3g} mm/s "
+                                    f"{'pass' if res.passed else 'FAIL'}"
+                                    f" -> {'PASS' if d['passed'] else 'FAIL'}")
     for sign in (1, -1):
         ax.axhline(sign * tol * MM_PER_M, color=_COLORS["tol"], linewidth=1.2, linestyle="--",
-                   label=f"tolerance ±{tol * MM_PER_M:.3g} mm/s" if sign > 0 else None)
-        ax.axhline(sign * lim * MM_PER_M, color=_COLORS["limit"], linewidth=1.0, linestyle=":",
-                   label=f"design limit ±{lim * MM_PER_M:.3g} mm/s" if sign > 0 else None)
-    if window_s is not None:
-        ax.axvspan(window_s[0] * MS_PER_S, window_s[1] * MS_PER_S, color=_COLORS["band"],
-                   alpha=0.15, label="scored window")
-    span = max(1.6 * tol, 1.15 * peak) * MM_PER_M
+                   label=f"±tolerance {tol * MM_PER_M:.3g} mm/s" if sign > 0 else None)
+    d0 = items[0][1]
+    ax.axvspan(d0["t"][d0["end"]] * MS_PER_S, d0["t"][d0["stop"] - 1] * MS_PER_S,
+               color=_COLORS["band"], alpha=0.25, label="arrival window")
+    span = max(1.6 * tol * MM_PER_M, 1.12 * peak)
     ax.set_ylim(-span, span)
-    ax.set_xlim(float(t.min() * MS_PER_S), float(t.max() * MS_PER_S))
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("velocity error [mm/s]")
     ax.set_title(title, fontsize=11)
-    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2,
+    ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1,
               frameon=False)
+    _harmonic_panel(ax_h, items, v_emx)
     return _save(fig, path)

@@ -55,10 +55,16 @@ STANDARD_FIGURES: dict[str, str] = {
         "controller gain at each iteration."
     ),
     "seek": (
-        "Seek test: measured velocity against the reference, and the velocity error against "
-        "the tolerance and the design limit (paper Fig. 11)."
+        "Seek test (paper Fig. 11): measured velocity against the reference; the velocity "
+        "error during the move and the residual at arrival against ±tolerance; the "
+        "track-following error at each rotation harmonic against v_emx (eq. 12). The title "
+        "gives the verdict and names any failed check."
     ),
-    "seek_comparison": "Velocity error of two controllers during the same seek on the same disk.",
+    "seek_comparison": (
+        "The designed controller and the paper's controller (16) on the same board, disk and "
+        "seek, scored the same way: velocity error against ±tolerance, the error at each "
+        "rotation harmonic against v_emx."
+    ),
 }
 
 
@@ -336,13 +342,52 @@ def _section_flash(f: Mapping[str, Any]) -> str:
     ] + _extras(f, ("bank", "crc32", "verified")))
 
 
+_SEEK_FIGURES = ("tracking_error_mm_s", "max_error_mm_s", "residual_mm_s")
+_SEEK_KNOWN = ("tracks", *_SEEK_FIGURES, "pass", "checks", "verdict", "source")
+_SEEK_V1_LABELS = {"max_error_mm_s": "max velocity error", "residual_mm_s": "residual velocity"}
+
+
+def _seek_limit(check: Mapping[str, Any]) -> str:
+    return f"≤ {_num(check['limit_mm_s'])} mm/s ({check['limit']})"
+
+
 def _section_seek(s: Mapping[str, Any]) -> str:
-    return _kv([
-        ("seek length", _e(s["tracks"]) + " tracks"),
-        ("max velocity error", _e(_num(s["max_error_mm_s"])) + " mm/s"),
-        ("residual velocity", _e(_num(s["residual_mm_s"])) + " mm/s"),
-        ("result", _badge(bool(s["pass"]))),
-    ] + _extras(s, ("tracks", "max_error_mm_s", "residual_mm_s", "pass")))
+    """The seek test: each figure with its limit and verdict (version-1 files: the figures)."""
+    head = [("seek length", _e(s["tracks"]) + " tracks"),
+            ("result", _badge(bool(s["pass"])) + (
+                f" {_e(s['verdict'])}" if not s["pass"] and s.get("verdict") else ""))]
+    checks = s.get("checks")
+    if not isinstance(checks, dict):   # schema version 1: no per-figure verdicts
+        rows = head[:1] + [(label, _e(_num(s[key])) + " mm/s")
+                           for key, label in _SEEK_V1_LABELS.items()] + head[1:]
+        return _kv(rows + _extras(s, _SEEK_KNOWN))
+    table = _table(["figure", "value [mm/s]", "limit", "result"], [
+        [_e(checks[key]["label"]), _e(_num(s[key])), _e(_seek_limit(checks[key])),
+         _badge(bool(checks[key]["pass"]))] for key in _SEEK_FIGURES], "seek")
+    return _kv(head) + table + _kv(_extras(s, _SEEK_KNOWN))
+
+
+def _section_seek_comparison(c: Mapping[str, Any]) -> str:
+    """The designed loop beside the paper's controller (16), the same figures and limits."""
+    designed, paper = c.get("designed"), c["paper"]
+    source = {"final_seek": "final seek, booted from flash",
+              "flash": "the last seek of the flash procedure"}.get(
+        (designed or {}).get("source"), (designed or {}).get("source") or "not run")
+    head = ["figure", "limit", f"designed controller ({source})", "paper's controller (16)"]
+
+    def cell(section: Mapping[str, Any] | None, key: str) -> str:
+        if section is None:
+            return '<span class="notrun">not run</span>'
+        return f"{_e(_num(section[key]))} mm/s {_badge(bool(section['checks'][key]['pass']))}"
+
+    rows = [[_e(paper["checks"][key]["label"]), _e(_seek_limit(paper["checks"][key])),
+             cell(designed, key), cell(paper, key)] for key in _SEEK_FIGURES]
+    rows.append(["<b>seek test</b>", "all three",
+                 _badge(bool(designed["pass"])) if designed else
+                 '<span class="notrun">not run</span>', _badge(bool(paper["pass"]))])
+    return ("<p>The same seek test (plan, limits and scoring) on the same board and disk; the "
+            "paper's controller (16) ran on the RAM page for comparison only, its verdict "
+            "does not decide the run.</p>" + _table(head, rows, "seek"))
 
 
 _SECTION_VIEWS = {
@@ -353,6 +398,8 @@ _SECTION_VIEWS = {
     "discrete": ("Discrete realization", _section_discrete),
     "flash": ("Flash", _section_flash),
     "seek": ("Seek test", _section_seek),
+    "seek_comparison": ("Seek test: designed loop vs the paper's controller (16)",
+                        _section_seek_comparison),
 }
 
 

@@ -71,24 +71,18 @@ def _adjust(ctx, out) -> None:
 
 
 def _seek(ctx, out) -> None:
-    score = ctx.state.get("final_seek")
-    trials = ctx.state.get("seek_trial") or []
-    score = score or (trials[-1] if trials else None)
-    if score is None:
-        return
-    plan = ctx.plug("plan").seek
-    end = score.profile_end_s
-    plots.plot_seek(out / "seek.png", score.time_s, score.velocity_m_s, score.reference_m_s,
-                    tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
-                    error_m_s=score.error_m_s,
-                    window_s=(end, end + plan.arrival_s))
+    from bench.run_steps import designed_seek
+
+    source, score = designed_seek(ctx)
+    if score is not None:
+        title = "Seek test, booted from flash" if source == "final_seek" else \
+            "Seek test in the flash procedure"
+        plots.plot_seek(out / "seek.png", score, title=title)
     paper = ctx.state.get("paper_seek")
-    if paper is not None and len(paper.time_s) == len(score.time_s):
-        plots.plot_seek_comparison(
-            out / "seek_comparison.png", score.time_s,
-            {"designed controller": score.error_m_s, "paper's controller (16)": paper.error_m_s},
-            tolerance_m_s=plan.tolerance_m_s, design_limit_m_s=plan.design_limit_m_s,
-            window_s=(end, end + plan.arrival_s))
+    if paper is not None:
+        scores = {} if score is None else {"designed controller": score}
+        scores["paper's controller (16)"] = paper
+        plots.plot_seek_comparison(out / "seek_comparison.png", scores)
 
 
 FIGURES = (_adjust, _disturbance, _reference, _design, _seek)

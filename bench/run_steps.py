@@ -1,11 +1,11 @@
-"""`fineseek run`: the whole data flow of shared/design.md as bench steps.
+"""`fineseek run`: the whole data flow of a run (docs/run.md) as bench steps.
 
 identify -> read the board's controller -> loop gain adjustment -> disturbance captures on
 several disks at every speed -> estimation -> reference profile -> L_min, weight fit, robust
 synthesis, verification, discretization and fixed point -> the paper's controller (16) on the
 same disk for comparison -> interlocks, RAM trial with a seek test, inactive flash bank, CRC
 verify, bank switch, reset, re-verify, health check -> final seek test; teardown: safe mode,
-figures, the session recording, the report.
+the seek comparison, figures, the session recording, the report.
 
 Each step records its summary section (docs/summary.md) and declared measurements; a failed
 check stops the run before anything irreversible (nothing is flashed after a failed RAM trial).
@@ -20,11 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from bench import progress
+from bench import progress, seek_test
 from bench import workflow as wf
 from bench.board_client import restoring
 from bench.errors import CheckFailed
-from bench.steps import Measurement, RunContext, step
+from bench.plan import RunPlan
+from bench.steps import Measurement, RunContext, Step, step
 
 log = logging.getLogger(__name__)
 
@@ -162,8 +163,8 @@ def reference(ctx: RunContext) -> None:
     rpm = plan.estimate.target_rpm
     seek = plan.seek
     rot = rpm / 60.0
-    peak = seek.peak_velocity_m_s or float(board.master.read("seek_peak_velocity")) or 0.06
-    profile_s = 2 * abs(seek.tracks) * ident.track_pitch_m / peak
+    profile_s = seek_test.profile_duration_s(seek.tracks, ident.track_pitch_m,
+                                             seek_test.profile_peak_m_s(seek, board.master))
     samples = int(math.ceil(profile_s * ident.loop_rate_hz)) + 8
     cap = board.capture("seek", samples, channels=("vm", "vr"), seek_tracks=seek.tracks,
                         seek_peak_m_s=seek.peak_velocity_m_s or 0.0, rpm=rpm)
@@ -258,39 +259,46 @@ def paper_controller(ctx: RunContext) -> None:
         return
     board.load_working_image(data)
     with restoring(board.restore_reference_page, "restore the reference page"):
-        score, _ = wf.seek_test(board, plan.seek, rpm=plan.estimate.target_rpm,
-                                rec=_rec(ctx), name="seek_paper16")
+        score, _ = seek_test.run_seek(board, plan.seek, rpm=plan.estimate.target_rpm,
+                                      rec=_rec(ctx), name="seek_paper16")
     ctx.state["paper_seek"] = score
-    ctx.event("calibration", f"paper's controller (16): residual {score.residual_m_s * MM:.3f} "
-              f"mm/s, track-following error {score.max_error_m_s * MM:.3f} mm/s",
-              score.section())
+    # for comparison only: its verdict is reported, it does not decide the run
+    ctx.event("calibration", f"paper's controller (16): {score.describe()}", score.section())
 
 
 def _seek_verdict(ctx: RunContext, name: str):
-    """The seek test handed to the flash procedure (RAM trial and health check)."""
-    from bench.flashing import SeekVerdict
+    """The seek test handed to the flash procedure (RAM trial and health check); each one's
+    figures are the flash step's ``flash.seek.*`` measurements (the last one stays)."""
 
-    def run(_master) -> SeekVerdict:
+    def run(_master):
         plan = _plan(ctx)
-        score, _ = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
-                                rec=_rec(ctx),
-                                name=f"{name}_{len(ctx.state.setdefault(name, [])) + 1}")
-        ctx.state[name].append(score)
-        return SeekVerdict(score.passed, f"residual {score.residual_m_s * MM:.3f} mm/s, "
-                           f"max error {score.max_error_m_s * MM:.3f} mm/s",
-                           score.section())
+        trials = ctx.state.setdefault(name, [])
+        score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
+                                      rec=_rec(ctx), name=f"{name}_{len(trials) + 1}")
+        trials.append(score)
+        seek_test.record_measurements(ctx, score, prefix=FLASH_SEEK)
+        return seek_test.flash_verdict(score)
 
     return run
 
 
-@step("flash", measurements=[
-    Measurement("flash.verified", validator=lambda v: v is True,
-                doc="board and host CRC-32 agree after the bank switch and reset"),
-])
-def flash(ctx: RunContext) -> None:
+#: Area of the measurements of the flash procedure's seek tests.
+FLASH_SEEK = "flash.seek"
+
+
+def flash_step(plan: RunPlan) -> Step:
+    """The ``flash`` step, its seek tests declared with the plan's limits."""
+    return Step("flash", _flash, (
+        Measurement("flash.verified", validator=lambda v: v is True,
+                    doc="board and host CRC-32 agree after the bank switch and reset"),
+        *seek_test.measurements(plan.seek, prefix=FLASH_SEEK,
+                                which="last seek test of the flash procedure (RAM trial, "
+                                      "or the health check after the reset)")))
+
+
+def _flash(ctx: RunContext) -> None:
     """Interlocks, RAM trial with a seek test, inactive bank, CRC verify, switch, reset."""
     from bench.flashing import flash as flash_image
-    from bench.interlocks import SeekSpec
 
     result = ctx.state["design"]
     data = _image_of(ctx, result.realization.controller)
@@ -300,12 +308,8 @@ def flash(ctx: RunContext) -> None:
         rec.add_attachment("coefficients.img", data)
     cfg = _cfg(ctx)
     plan = _plan(ctx)
-    ident = ctx.state["identity"]
-    peak = plan.seek.peak_velocity_m_s or float(_board(ctx).master.read("seek_peak_velocity"))
-    spec = SeekSpec(tracks=plan.seek.tracks, track_pitch_m=ident.track_pitch_m,
-                    peak_velocity_m_s=peak or 0.06,
-                    current_limit_a=cfg.implementation.current_limit_a)
     link = ctx.plug("link")
+    spec = seek_test.interlock_spec(plan.seek, link.master, cfg.implementation.current_limit_a)
     out = flash_image(link.master, data, _seek_verdict(ctx, "seek_trial"),
                       ram_only=bool(ctx.plug("ram_only")),
                       plant=cfg.plant.scaled(ctx.state["k_c"]), seek=spec,
@@ -334,27 +338,22 @@ def write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-@step("final_seek", measurements=[
-    Measurement("seek.residual_mm_s", "mm/s", low=0.0,
-                doc="remaining velocity at the target track (<= the tolerance)"),
-    Measurement("seek.max_error_mm_s", "mm/s", low=0.0,
-                doc="largest track-following velocity error amplitude at a rotation "
-                    "harmonic (eq. 12: <= v_emx)"),
-])
-def final_seek(ctx: RunContext) -> None:
+def final_seek_step(plan: RunPlan) -> Step:
+    """The ``final_seek`` step, its figures declared with the plan's limits."""
+    return Step("final_seek", _final_seek, seek_test.measurements(
+        plan.seek, which="final seek test, on the controller booted from flash"))
+
+
+def _final_seek(ctx: RunContext) -> None:
     """Seek test on the controller the board booted from flash (paper Fig. 11)."""
     plan = _plan(ctx)
-    score, cap = wf.seek_test(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
-                              rec=_rec(ctx), name="seek_final")
+    score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
+                                  rec=_rec(ctx), name="seek_final")
     ctx.state["final_seek"] = score
     ctx.record_section("seek", score.section())
-    ctx.measure("seek.residual_mm_s", score.residual_m_s * MM)
-    ctx.measure("seek.max_error_mm_s", score.max_error_m_s * MM)
+    seek_test.record_measurements(ctx, score)
     if not score.passed:
-        raise CheckFailed(f"seek out of tolerance: residual {score.residual_m_s * MM:.3f} mm/s "
-                          f"(limit {plan.seek.tolerance_m_s * MM:.3f}), track-following error "
-                          f"{score.max_error_m_s * MM:.3f} mm/s at a harmonic "
-                          f"(limit {plan.seek.design_limit_m_s * MM:.3f})")
+        raise CheckFailed(f"seek test {score.verdict()}")
 
 
 # -- teardown ------------------------------------------------------------------------------------
@@ -376,8 +375,36 @@ def figures(ctx: RunContext) -> None:
     run_figures.draw_all(ctx)
 
 
-#: The run's steps, in order (shared/design.md, "Data flow of one fineseek run").
-STEPS = (identify, read_controller, gain_adjustment, disturbance_captures, estimate, reference,
-         design, paper_controller, flash, final_seek)
+@step("seek_comparison")
+def seek_comparison(ctx: RunContext) -> None:
+    """The designed loop beside the paper's controller (16) on the same board and disk."""
+    paper = ctx.state.get("paper_seek")
+    if paper is None:
+        return
+    source, designed = designed_seek(ctx)
+    ctx.record_section("seek_comparison", {
+        "designed": None if designed is None else {**designed.section(), "source": source},
+        "paper": paper.section()})
+
+
+def designed_seek(ctx: RunContext):
+    """``(source, score)`` of the designed controller's latest seek test: the final seek, else
+    the last seek of the flash procedure (RAM trial or health check); ``(None, None)`` if
+    none ran."""
+    if ctx.state.get("final_seek") is not None:
+        return "final_seek", ctx.state["final_seek"]
+    trials = ctx.state.get("seek_trial") or []
+    if trials:
+        return "flash", trials[-1]
+    return None, None
+
+
+def build_steps(plan: RunPlan) -> tuple[Step, ...]:
+    """The run's steps, in order (docs/run.md), the seek tests declared with ``plan``'s
+    limits."""
+    return (identify, read_controller, gain_adjustment, disturbance_captures, estimate,
+            reference, design, paper_controller, flash_step(plan), final_seek_step(plan))
+
+
 #: Always run, whatever happened.
-TEARDOWN = (safe_mode, figures)
+TEARDOWN = (safe_mode, seek_comparison, figures)

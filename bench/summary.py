@@ -30,6 +30,7 @@ from bench.errors import UsageError
 
 __all__ = [
     "OUTCOMES",
+    "READABLE_VERSIONS",
     "SCHEMA_VERSION",
     "SECTIONS",
     "SummaryError",
@@ -44,8 +45,13 @@ __all__ = [
     "write_summary",
 ]
 
-SCHEMA_VERSION = 1
-"""Version of the summary contract; bumped only for incompatible changes."""
+SCHEMA_VERSION = 2
+"""Version of the summary contract; bumped only for incompatible changes. Version 2 scores the
+seek test's tracking error and gives each seek figure its verdict (``seek.checks``), and adds
+``seek_comparison``; files of version 1 are still read (with the version-1 ``seek``)."""
+
+READABLE_VERSIONS = (1, 2)
+"""Schema versions :func:`read_summary` accepts."""
 
 OUTCOMES = ("PASS", "FAIL", "ERROR", "ABORTED")
 """Allowed values of ``outcome`` (see :class:`bench.steps.Outcome`)."""
@@ -175,14 +181,25 @@ SECTIONS: dict[str, dict[str, Any]] = {
         "crc32": _integer(low=0, high=0xFFFFFFFF),
         "verified": _boolean,
     },
-    "seek": {
-        "tracks": _integer(low=1),
-        "max_error_mm_s": _number(low=0),
-        "residual_mm_s": _number(low=0),
-        "pass": _boolean,
-    },
+    "seek": {},             # checked by _check_seek (the figures, their checks, the verdict)
+    "seek_comparison": {},  # checked by _check_seek_comparison
 }
 """The result sections of the contract, each ``null`` when its step did not run."""
+
+# The seek test's figures (mm/s), each with its check: the limit it must stay within and the
+# verdict. bench.seek_test produces them; the contract is written out here.
+_SEEK_FIGURES = ("tracking_error_mm_s", "max_error_mm_s", "residual_mm_s")
+_SEEK_CHECK = {"label": _string, "limit": _string,
+               "limit_mm_s": _number(low=0, strict_low=True), "pass": _boolean}
+_SEEK = {
+    "tracks": _integer(low=1),
+    **{key: _number(low=0) for key in _SEEK_FIGURES},
+    "pass": _boolean,
+    "checks": {key: _SEEK_CHECK for key in _SEEK_FIGURES},
+    "verdict": _string,
+}
+_SEEK_V1 = {"tracks": _integer(low=1), "max_error_mm_s": _number(low=0),
+            "residual_mm_s": _number(low=0), "pass": _boolean}
 
 _MEASUREMENT = {
     "value": lambda v: None if v is None or isinstance(v, str | bool) or _is_number(v)
@@ -281,6 +298,44 @@ def _check_disturbance(obj: Any) -> None:
         raise _Invalid("disturbance", "expected at least one rotation speed, got an empty object")
 
 
+def _check_seek(obj: Any, where: str = "seek", version: int = SCHEMA_VERSION) -> None:
+    """A seek test's record; from version 2 on, every check's verdict must agree with its
+    figure and limit, and ``pass`` with the checks."""
+    if version < 2:
+        _check_record(obj, _SEEK_V1, where)
+        return
+    _check_record(obj, _SEEK, where)
+    for key in _SEEK_FIGURES:
+        check = obj["checks"][key]
+        within = obj[key] <= check["limit_mm_s"]
+        if check["pass"] is not within:
+            raise _Invalid(f"{where}.checks.{key}.pass",
+                           f"{check['pass']} disagrees with {key} = {obj[key]:g} against "
+                           f"the limit {check['limit_mm_s']:g}")
+    verdicts = all(obj["checks"][key]["pass"] for key in _SEEK_FIGURES)
+    if obj["pass"] is not verdicts:
+        raise _Invalid(f"{where}.pass", f"{obj['pass']} disagrees with the checks "
+                                        f"(all pass: {verdicts})")
+
+
+def _check_seek_comparison(obj: Any) -> None:
+    if not isinstance(obj, dict):
+        raise _Invalid("seek_comparison", f"expected an object, got {_describe(obj)}")
+    for key in ("designed", "paper"):
+        if key not in obj:
+            raise _Invalid(f"seek_comparison.{key}", "missing")
+    if obj["designed"] is not None:
+        _check_seek(obj["designed"], "seek_comparison.designed")
+    _check_seek(obj["paper"], "seek_comparison.paper")
+
+
+_CUSTOM: dict[str, Callable[[Any], None]] = {
+    "disturbance": _check_disturbance,
+    "seek": _check_seek,
+    "seek_comparison": _check_seek_comparison,
+}
+
+
 def _check_durations(obj: Any) -> None:
     def duration(value: Any, path: str) -> None:
         problem = _number(low=0)(value)
@@ -301,14 +356,22 @@ def _validate(data: Any) -> None:
     if not isinstance(data, dict):
         raise _Invalid("(top level)", f"expected an object, got {_describe(data)}")
     _check_record(data, _TOP, "")
+    version = data["schema_version"]
+    if version not in READABLE_VERSIONS:
+        raise _Invalid("schema_version", f"{version} is not a version this fineseek reads "
+                                         f"({', '.join(map(str, READABLE_VERSIONS))})")
     for name, schema in SECTIONS.items():
+        if name == "seek_comparison" and version < 2 and name not in data:
+            continue  # version 1 had no comparison
         if name not in data:
             raise _Invalid(name, "missing (use null when the step did not run)")
         section = data[name]
         if section is None:
             continue
-        if name == "disturbance":
-            _check_disturbance(section)
+        if name == "seek":
+            _check_seek(section, version=version)
+        elif name in _CUSTOM:
+            _CUSTOM[name](section)
         else:
             _check_record(section, schema, name)
     for name, check in (("durations_s", _check_durations),
@@ -338,8 +401,8 @@ def validate_section(name: str, data: Any) -> None:
             f"summary: unknown section {name!r} (known: {', '.join(SECTIONS)})"
         )
     try:
-        if name == "disturbance":
-            _check_disturbance(data)
+        if name in _CUSTOM:
+            _CUSTOM[name](data)
         else:
             _check_record(data, SECTIONS[name], name)
     except _Invalid as exc:

@@ -19,7 +19,6 @@ import numpy as np
 from bench import progress
 from bench.board_client import BoardCapture, BoardClient, restoring
 from bench.plan import AdjustPlan, EstimatePlan
-from bench.seek_test import SeekPlan, SeekScore, follow_samples, score_seek, seek_samples
 
 log = logging.getLogger(__name__)
 
@@ -162,32 +161,3 @@ def estimate_speeds(captures: dict[float, list], cfg, k_c: float, plan: Estimate
                                      loop_rate_hz=loop_rate_hz) for c in caps]
         out[rpm] = SpeedEstimate(rpm, ests, average_estimates(ests))
     return out
-
-
-def _cic_group_delay_s(decimation: int, loop_rate_hz: float) -> float:
-    """Group delay of the board's third-order CIC decimator (docs/board.md), s."""
-    return 3 * (decimation - 1) / 2 / loop_rate_hz
-
-
-def seek_test(board: BoardClient, plan: SeekPlan, rpm: float | None = None, rec=None,
-              name: str = "seek") -> tuple[SeekScore, BoardCapture]:
-    """Run a seek test on the board (track-following capture, then the seek) and score it
-    (:mod:`bench.seek_test`)."""
-    ident = board.identify()
-    if rpm is not None:
-        board.master.write("rpm", int(round(rpm)))
-    rotation_hz = float(board.master.read("rpm")) / 60.0
-    settle = int(0.01 * ident.loop_rate_hz)
-    follow = board.capture("regulate", follow_samples(plan, ident.loop_rate_hz, rotation_hz),
-                           decimation=plan.decimation, channels=("vm",), delay_ticks=settle)
-    record_capture(rec, follow, f"{name}_follow")
-    peak = plan.peak_velocity_m_s or float(board.master.read("seek_peak_velocity")) or 0.06
-    samples = seek_samples(plan, ident.loop_rate_hz, rotation_hz, ident.track_pitch_m, peak)
-    with progress.bar(f"seek {plan.tracks} tracks") as bar:
-        cap = board.capture("seek", samples, decimation=plan.decimation,
-                            channels=("vm", "uf", "vr"), seek_tracks=plan.tracks,
-                            seek_peak_m_s=plan.peak_velocity_m_s or 0.0, progress=bar)
-    record_capture(rec, cap, name)
-    score = score_seek(follow.si("vm"), follow.rate_hz, cap.si("vm"), cap.si("vr"), cap.rate_hz,
-                       rotation_hz, plan, _cic_group_delay_s(plan.decimation, ident.loop_rate_hz))
-    return score, cap

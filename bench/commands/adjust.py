@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from bench.workflow import run_gain_adjustment
 
     cfg = load_config(args.config)
-    plan = run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s)
+    plan = run_plan(cfg)
     with open_link(args) as link:
         out = run_gain_adjustment(BoardClient(link.master), cfg, plan.adjust, rpm=args.rpm)
     data = result_dict(out)

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from bench.workflow import estimate_speeds
 
     cfg = load_config(args.config)
-    plan = run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s).estimate
+    plan = run_plan(cfg).estimate
     k_c = _k_c(args)
     groups: dict[float, list] = {}
     loop_rate = None

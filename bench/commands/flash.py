@@ -49,8 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "design.json next to the image, if any)")
     p.add_argument("--k-c", type=float, default=None,
                    help="compensated gain K_c of the gain adjustment (overrides --design)")
-    p.add_argument("--tracks", type=int, default=200,
-                   help="tracks of the seek test and of the current interlock (default 200)")
+    p.add_argument("--tracks", type=int, default=None,
+                   help="tracks of the seek test and of the current interlock (default: the "
+                        "configuration's [seek] tracks, 200)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_link_arguments(p)
     p.set_defaults(func=run)
@@ -96,23 +97,22 @@ def design_k_c(args: argparse.Namespace) -> float:
     return float(k_c)
 
 
-def _seek_test(cfg: Any, tracks: int):
-    """The bench's seek test (bench.workflow.seek_test, with the configuration's [seek] plan
-    and limits) as the flash procedure wants it."""
+def _seek_test(cfg: Any, tracks: int | None):
+    """The bench's seek test (bench.seek_test, with the configuration's [seek] plan and
+    limits) as the flash procedure wants it."""
     import dataclasses
 
-    from bench import workflow
+    from bench import seek_test
     from bench.board_client import BoardClient
     from bench.flashing import SeekVerdict
-    from bench.plan import run_plan
 
-    plan = dataclasses.replace(run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s).seek,
-                               tracks=tracks)
+    plan = seek_test.plan_from_config(cfg)
+    if tracks is not None:
+        plan = dataclasses.replace(plan, tracks=tracks)
 
     def seek(master: Any) -> SeekVerdict:
-        score, _ = workflow.seek_test(BoardClient(master), plan)
-        return SeekVerdict(score.passed, f"residual {score.residual_m_s * 1e3:.3f} mm/s, "
-                           f"max error {score.max_error_m_s * 1e3:.3f} mm/s", score.section())
+        score, _ = seek_test.run_seek(BoardClient(master), plan)
+        return seek_test.flash_verdict(score)
 
     return seek, plan
 
@@ -142,7 +142,7 @@ def _print(result: Any, as_json: bool, what: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from bench import flashing
     from bench.connection import open_link
-    from bench.interlocks import SeekSpec
+    from bench.seek_test import interlock_spec
 
     if not (args.rollback or args.state) and args.image is None:
         raise UsageError("flash: give an IMAGE (or --rollback / --state)")
@@ -173,10 +173,7 @@ def run(args: argparse.Namespace) -> int:
             _print(result, args.json, "rollback")
             return 0
         seek_test, plan = _seek_test(cfg, args.tracks)
-        peak = plan.peak_velocity_m_s or float(link.master.read("seek_peak_velocity")) or 0.06
-        spec = SeekSpec(tracks=args.tracks, track_pitch_m=float(link.master.read("id_track_pitch")),
-                        peak_velocity_m_s=peak,
-                        current_limit_a=cfg.implementation.current_limit_a)
+        spec = interlock_spec(plan, link.master, cfg.implementation.current_limit_a)
         result = flashing.flash(link.master, data, seek_test,
                                 ram_only=args.ram_only, plant=plant, seek=spec,
                                 on_event=on_event, reconnect=link.reconnect)

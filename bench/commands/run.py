@@ -75,11 +75,16 @@ def _print_summary(result, out: Path) -> None:
     if f:
         lines.append(f"  flash            bank {'AB'[f['bank'] - 1] if f['bank'] else 'RAM'}, "
                      f"CRC-32 {f['crc32']:08X}, verified {f['verified']}")
-    k = s.get("seek")
-    if k:
-        lines.append(f"  seek             {k['tracks']} tracks: residual "
-                     f"{k['residual_mm_s']:.3f} mm/s, max error {k['max_error_mm_s']:.3f} mm/s"
-                     f" -> {'pass' if k['pass'] else 'FAIL'}")
+    comparison = s.get("seek_comparison") or {}
+    for title, k in (("seek" if s.get("seek") else "seek (in flash)",
+                      s.get("seek") or comparison.get("designed")),
+                     ("paper's (16)", comparison.get("paper"))):
+        if k:
+            failed = [c["label"] for c in k["checks"].values() if not c["pass"]]
+            lines.append(f"  {title:<16} {k['tracks']} tracks: tracking "
+                         f"{k['tracking_error_mm_s']:.3f} mm/s, harmonic "
+                         f"{k['max_error_mm_s']:.3f} mm/s, residual {k['residual_mm_s']:.3f} "
+                         f"mm/s -> " + (f"FAIL ({', '.join(failed)})" if failed else "pass"))
     total = sum(s.get("durations_s", {}).values())
     lines.append(f"  duration         {total:.1f} s;  report: {out / 'report.html'}")
     print("\n".join(lines))
@@ -92,13 +97,13 @@ def run(args: argparse.Namespace) -> int:
     from bench.plan import run_plan
     from bench.recording import Recording, software_version
     from bench.report import build_report
-    from bench.run_steps import STEPS, TEARDOWN
+    from bench.run_steps import TEARDOWN, build_steps
     from bench.steps import Session
 
     as_json = getattr(args, "json", False)
     progress.set_enabled(not as_json)
     cfg = load_config(args.config)
-    plan = run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s)
+    plan = run_plan(cfg)
     out = args.out or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
@@ -117,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
                 rec.add_log(f"[{kind}] {message}", time_s=time.time())
 
             session = Session(
-                STEPS, teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
+                build_steps(plan), teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
                 software_version=software_version(),
                 plugs={"board": BoardClient(link.master), "link": link, "config": cfg,
                        "plan": plan, "recording": rec, "ram_only": args.ram_only,

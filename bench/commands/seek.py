@@ -11,10 +11,13 @@ from bench.connection import add_link_arguments
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("seek", help="run and score a seek test",
-                       description="Measure the channel's DC bias in regulate mode, move the "
-                                   "given number of tracks, and score the remaining velocity "
-                                   "at arrival against the tolerance and the track-following "
-                                   "error after it against the design limit (docs/run.md).")
+                       description="Measure the channel's DC bias and the track-following "
+                                   "error in regulate mode, move the given number of tracks, "
+                                   "and score three figures: the tracking error during the "
+                                   "move and the residual at arrival against the tolerance, "
+                                   "the track-following error at each rotation harmonic "
+                                   "against v_emx (eq. 12). Exit 1 when any of them is "
+                                   "outside its limit (docs/run.md).")
     add_link_arguments(p)
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="design configuration TOML (tolerance, design fraction, [seek])")
@@ -28,31 +31,29 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
+    from bench import seek_test
     from bench.board_client import BoardClient
     from bench.commands.run import load_config
     from bench.connection import open_link
     from bench.errors import EXIT_CHECK_FAILED
-    from bench.plan import run_plan
     from bench.recording import Recording
-    from bench.workflow import seek_test
 
     cfg = load_config(args.config)
-    plan = run_plan(cfg, cfg.tolerance_m_s, cfg.v_emx_m_s).seek
+    plan = seek_test.plan_from_config(cfg)
     if args.tracks is not None:
         plan = dataclasses.replace(plan, tracks=args.tracks)
     with open_link(args) as link:
         board = BoardClient(link.master)
-        score, cap = seek_test(board, plan, rpm=args.rpm)
+        score, cap = seek_test.run_seek(board, plan, rpm=args.rpm)
     if args.out is not None:
         with Recording(args.out) as rec:
             rec.add_capture(cap, name="seek")
-    data = score.section()
     if getattr(args, "json", False):
-        print(json.dumps(data, indent=2))
+        print(json.dumps(score.section(), indent=2))
     else:
-        print(f"seek {data['tracks']} tracks ({data['distance_um']:.2f} um): residual "
-              f"{data['residual_mm_s']:.3f} mm/s (tolerance {plan.tolerance_m_s * 1e3:.3f}), "
-              f"track-following error {data['max_error_mm_s']:.3f} mm/s (limit "
-              f"{plan.design_limit_m_s * 1e3:.3f}), tracking during the move "
-              f"{data['tracking_error_mm_s']:.2f} mm/s -> {'pass' if data['pass'] else 'FAIL'}")
-    return 0 if data["pass"] else EXIT_CHECK_FAILED
+        print(f"seek {abs(score.tracks)} tracks ({score.distance_m * 1e6:.2f} um): "
+              f"{'PASS' if score.passed else 'FAIL'}")
+        for c in score.checks:
+            print(f"  {c.label:<45} {c.value_m_s * 1e3:7.3f} mm/s  (<= {c.spec.limit} "
+                  f"{c.limit_m_s * 1e3:.3f} mm/s)  {'pass' if c.passed else 'FAIL'}")
+    return 0 if score.passed else EXIT_CHECK_FAILED

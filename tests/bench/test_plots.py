@@ -3,6 +3,7 @@ python-control on the paper's loop; bad data gives one clear error and no file."
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -59,11 +60,25 @@ def _chunks(data: bytes, kind: bytes):
         i += 12 + length
 
 
+def seek_score(excursion_m_s: float = 2.5e-4, tolerance_m_s: float = 1e-3):
+    """A seek test scored on synthetic captures: a 120 Hz track-following error and a
+    raised-cosine move whose error is a sine of ``excursion_m_s``."""
+    from bench.seek_test import SeekPlan, score_seek
+
+    rate, rot = 20_000.0, 120.0
+    tf = np.arange(int(4 * rate / rot)) / rate
+    follow = 0.4e-3 + 1e-4 * np.cos(2 * np.pi * rot * tf)
+    t = np.arange(int(30e-3 * rate)) / rate
+    vr = np.where(t < 20e-3, 7.5e-3 * (1 - np.cos(2 * np.pi * t / 20e-3)), 0.0)
+    vm = vr + 0.4e-3 - excursion_m_s * np.sin(2 * np.pi * 120 * t)
+    plan = SeekPlan(tolerance_m_s=tolerance_m_s, design_limit_m_s=tolerance_m_s / 3)
+    return score_seek(follow, rate, vm, vr, rate, rot, plan)
+
+
 def figure_calls(tmp_path):
     """One call per figure, on synthetic but physically sized data (m/s, s, Hz)."""
     t = np.linspace(0.0, 2.5e-3, 1500)
     vr = np.where(t < 1.2e-3, 0.123 * (1 - np.cos(2 * np.pi * t / 1.2e-3)), 0.0)
-    err = 2.5e-4 * np.sin(2 * np.pi * 120 * t)
     f = np.fft.rfftfreq(4096, 1 / 20000.0)
     spectrum = np.where(np.isclose(f % 120.0, 0.0, atol=3), 1e-3, 1e-6)
     loops = plots.loop_responses(C16, box_plants(), F)
@@ -79,12 +94,9 @@ def figure_calls(tmp_path):
         "loop_bode": lambda p: plots.plot_loop_bode(p, F, loops, weight=W15(s)),
         "gain_adjustment": lambda p: plots.plot_gain_adjustment(
             p, [8.3, -2.1, 0.4, 0.03], [1.0, 0.55, 0.63, 0.625], frequency_hz=1170.0),
-        "seek": lambda p: plots.plot_seek(p, t, vr - err, vr, tolerance_m_s=1e-3,
-                                          design_limit_m_s=1e-3 / 3,
-                                          window_s=(0.3e-3, 2.5e-3)),
+        "seek": lambda p: plots.plot_seek(p, seek_score(1.5e-3)),
         "seek_comparison": lambda p: plots.plot_seek_comparison(
-            p, t, {"designed": err, "paper (16)": 8 * err}, tolerance_m_s=1e-3,
-            design_limit_m_s=1e-3 / 3),
+            p, {"designed": seek_score(), "paper (16)": seek_score(8 * 2.5e-4)}),
     }
 
 
@@ -134,10 +146,12 @@ def test_loop_responses_of_a_discrete_controller_follow_control():
 @pytest.mark.parametrize(
     ("call", "message"),
     [
-        (lambda p: plots.plot_seek(p, [0, 1, 2], [0, 1], [0, 1, 2], tolerance_m_s=1e-3,
-                                   design_limit_m_s=3e-4), "velocity_m_s has 2 points"),
-        (lambda p: plots.plot_seek(p, [0, 1], [0, 1], [0, 1], tolerance_m_s=0,
-                                   design_limit_m_s=3e-4), "tolerance_m_s must be a positive"),
+        (lambda p: plots.plot_seek(p, dataclasses.replace(
+            seek_score(), velocity_m_s=np.zeros(2))), "velocity_m_s has 2 points"),
+        (lambda p: plots.plot_seek(p, object()), "not a scored seek test"),
+        (lambda p: plots.plot_seek_comparison(
+            p, {"a": seek_score(), "b": seek_score(tolerance_m_s=2e-3)}),
+         "scored against different limits"),
         (lambda p: plots.plot_lmin_weight(p, [0.0, 10.0], [1, 1], [1, 1]),
          "frequency_hz must be > 0"),
         (lambda p: plots.plot_gain_adjustment(p, [1.0, math.nan], [1.0, 0.9]),

@@ -14,7 +14,7 @@ from bench.errors import UsageError
 from bench.report import STANDARD_FIGURES, build_report
 from bench.steps import Measurement, Session, Step
 from bench.summary import write_summary
-from tests.bench.test_summary import full_summary
+from tests.bench.test_summary import SEEK_PASS, full_summary
 
 PNG_1PX = base64.b64decode(
     "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mP8z8BQDwAEhQGAhKmMIQAAAABJRU5ErkJggg=="
@@ -140,8 +140,7 @@ def test_outcome_banner_and_steps_that_did_not_run(tmp_path):
 def test_a_session_run_directory_rebuilds_into_a_report(tmp_path):
     def seek(ctx):
         ctx.measure("seek.residual_mm_s", 0.4)
-        ctx.record_section("seek", {"tracks": 200, "max_error_mm_s": 0.2,
-                                    "residual_mm_s": 0.4, "pass": True})
+        ctx.record_section("seek", SEEK_PASS)
         ctx.event("flash", "RAM trial passed")
         (ctx.figures_dir / "seek.png").write_bytes(PNG_1PX)
 
@@ -213,3 +212,22 @@ def test_figure_numbers_and_links_match(tmp_path):
     anchors = re.findall(r'href="#(fig-\d+)"', text)
     ids = re.findall(r'<figure id="(fig-\d+)"', text)
     assert anchors == ids == ["fig-1", "fig-2", "fig-3"]
+
+
+def test_a_run_directory_of_schema_version_1_still_rebuilds(tmp_path):
+    """Runs written before the seek test scored its tracking error (no seek.checks, no
+    seek_comparison) are read with their own contract and still make a report."""
+    summary = full_summary()
+    summary["schema_version"] = 1
+    summary["seek"] = {"tracks": 200, "max_error_mm_s": 0.21, "residual_mm_s": 0.42,
+                       "pass": True}
+    del summary["seek_comparison"]
+    run = tmp_path / "old"
+    run.mkdir()
+    (run / "summary.json").write_text(json.dumps(summary))
+    body = " ".join(parse(build_report(run).read_text()).text)
+    assert "max velocity error" in body and "0.42" in body
+    summary["schema_version"] = 3
+    (run / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(UsageError, match="3 is not a version this fineseek reads"):
+        build_report(run)

@@ -13,8 +13,9 @@ from bench.steps import Measurement, Outcome, Session, Step, step
 from bench.summary import OUTCOMES, read_summary
 from design.errors import ConfigError, InfeasibleError
 from protocol.errors import XcpError
+from tests.bench.test_summary import SEEK_PASS
 
-SEEK_OK = {"tracks": 200, "max_error_mm_s": 0.21, "residual_mm_s": 0.4, "pass": True}
+SEEK_OK = SEEK_PASS
 
 
 def run(tmp_path, steps, teardown=(), **kw):

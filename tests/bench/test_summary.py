@@ -12,6 +12,39 @@ import pytest
 from bench.errors import EXIT_USAGE, UsageError
 from bench.summary import SummaryError, build_summary, read_summary, write_summary
 
+# A seek test that passed, as schema version 2 writes it: each figure with its check.
+SEEK_PASS = {
+    "tracks": 200, "tracking_error_mm_s": 0.81, "max_error_mm_s": 0.21, "residual_mm_s": 0.42,
+    "pass": True,
+    "checks": {
+        "tracking_error_mm_s": {"label": "tracking error during the move",
+                                "limit": "tolerance", "limit_mm_s": 1.0, "pass": True},
+        "max_error_mm_s": {"label": "track-following error at a rotation harmonic",
+                           "limit": "v_emx", "limit_mm_s": 1 / 3, "pass": True},
+        "residual_mm_s": {"label": "residual at arrival", "limit": "tolerance",
+                          "limit_mm_s": 1.0, "pass": True},
+    },
+    "verdict": "pass",
+}
+
+
+# The paper's controller (16) on the same seek: out of the tolerance during the move and at
+# arrival.
+SEEK_PAPER = {
+    "tracks": 200, "tracking_error_mm_s": 1.97, "max_error_mm_s": 0.2, "residual_mm_s": 1.09,
+    "pass": False,
+    "checks": {
+        "tracking_error_mm_s": {"label": "tracking error during the move",
+                                "limit": "tolerance", "limit_mm_s": 1.0, "pass": False},
+        "max_error_mm_s": {"label": "track-following error at a rotation harmonic",
+                           "limit": "v_emx", "limit_mm_s": 1 / 3, "pass": True},
+        "residual_mm_s": {"label": "residual at arrival", "limit": "tolerance",
+                          "limit_mm_s": 1.0, "pass": False},
+    },
+    "verdict": "FAIL: tracking error during the move 1.97 mm/s > tolerance 1 mm/s; residual "
+               "at arrival 1.09 mm/s > tolerance 1 mm/s",
+}
+
 
 def full_summary() -> dict:
     """A complete summary as a full run on the paper's DVD 12X drive would write it."""
@@ -36,8 +69,9 @@ def full_summary() -> dict:
             "discrete": {"rate_hz": 500000.0, "format": "FSQ29-DF1",
                          "sections": [{"b": [536870912, 0, 0], "a": [0, 0], "shift": 0}]},
             "flash": {"bank": 1, "crc32": 0xDEADBEEF, "verified": True},
-            "seek": {"tracks": 200, "max_error_mm_s": 0.21, "residual_mm_s": 0.42,
-                     "pass": True},
+            "seek": SEEK_PASS,
+            "seek_comparison": {"designed": {**SEEK_PASS, "source": "final_seek"},
+                                "paper": SEEK_PAPER},
         },
         durations_s={"identify": 0.1, "adjust": 2.5},
         measurements={"seek.max_error_mm_s": {
@@ -58,8 +92,13 @@ CONTRACT_KEYS = [
     "controller.lambda", "controller.robust_gamma_worst", "controller.crossover_hz",
     "discrete.rate_hz", "discrete.format", "discrete.sections",
     "flash.bank", "flash.crc32", "flash.verified",
-    "seek.tracks", "seek.max_error_mm_s", "seek.residual_mm_s", "seek.pass",
+    "seek.tracks", "seek.tracking_error_mm_s", "seek.max_error_mm_s", "seek.residual_mm_s",
+    "seek.pass", "seek.checks", "seek.verdict", "seek.checks.tracking_error_mm_s",
+    "seek.checks.max_error_mm_s.limit_mm_s", "seek.checks.residual_mm_s.pass",
+    "seek_comparison.designed", "seek_comparison.paper",
+    "seek_comparison.paper.tracking_error_mm_s", "seek_comparison.designed.checks",
     "gain_adjustment", "disturbance", "weight", "controller", "discrete", "flash", "seek",
+    "seek_comparison",
 ]
 
 

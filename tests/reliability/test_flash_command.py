@@ -18,8 +18,8 @@ from .campaigns import scaled_image
 def images(tmp_path_factory):
     d = tmp_path_factory.mktemp("images")
     fw = Firmware()
-    weak = d / "weak.img"
-    weak.write_bytes(scaled_image(fw, 1.0))          # the factory loop
+    good = d / "good.img"                             # the factory loop at 2.5 x its gain:
+    good.write_bytes(scaled_image(fw, 2.5))          # tracking error 0.6 mm/s, within 1
     slow = d / "slow.img"
     slow.write_bytes(scaled_image(fw, 0.3))          # 0.3 x its gain: misses the tolerance
     ref = fw.controller()
@@ -27,9 +27,9 @@ def images(tmp_path_factory):
     wild.write_bytes(image.pack(FixedPointController(ref.sections, ref.shifts, ref.gain * 100,
                                                      ref.fmt), 500_000))
     corrupt = d / "corrupt.img"
-    corrupt.write_bytes(weak.read_bytes()[:-1] + b"\x00")
+    corrupt.write_bytes(good.read_bytes()[:-1] + b"\x00")
     fw.close()
-    return {"weak": weak, "slow": slow, "wild": wild, "corrupt": corrupt,
+    return {"good": good, "slow": slow, "wild": wild, "corrupt": corrupt,
             "missing": d / "nothing.img"}
 
 
@@ -61,12 +61,13 @@ def test_unstable_image_is_refused_by_the_interlocks(capsys, images):
 
 def test_a_failed_ram_trial_exits_1_and_leaves_flash_untouched(capsys, images):
     code, _, err = run(capsys, str(images["slow"]), "--k-c", "1.6")
-    assert code == 1 and "RAM trial: seek test failed (residual" in err
+    assert code == 1 and "RAM trial: seek test failed (tracking error during the move" in err
+    assert "> tolerance 1 mm/s" in err
     assert "flash untouched" in err and err.count("\n") == 1
 
 
 def test_a_passing_image_is_committed_and_verified(capsys, images):
-    code, out, _ = run(capsys, str(images["weak"]), "--k-c", "1.6", "--json")
+    code, out, _ = run(capsys, str(images["good"]), "--k-c", "1.6", "--json")
     result = json.loads(out)
     assert code == 0 and result["verified"] and result["bank"] == 1
     assert result["found"]["boot_source"] == 3 and result["final"]["boot_source"] == 1
@@ -80,5 +81,5 @@ def test_rollback_without_a_bank_is_a_usage_error(capsys):
 
 
 def test_image_and_rollback_exclude_each_other(capsys, images):
-    code, _, err = run(capsys, str(images["weak"]), "--state")
+    code, _, err = run(capsys, str(images["good"]), "--state")
     assert code == 2 and "take no IMAGE" in err
