@@ -76,6 +76,69 @@ def test_seek_command_scores_the_factory_controller(capsys):
     assert data["max_error_mm_s"] > 0 and data["residual_mm_s"] > 0
 
 
+def test_a_seek_out_of_tolerance_exits_1_and_names_the_check(tmp_path, capsys):
+    """A 0.05 mm/s tolerance: no controller follows a 15 mm/s move that closely."""
+    cfg = tmp_path / "tight.toml"
+    cfg.write_text("[requirements]\ntolerance_mm_s = 0.05\n")
+    assert run_cli("seek", "--fast", "--config", cfg) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("seek 200 tracks") and ": FAIL" in out.splitlines()[0]
+    tracking = next(ln for ln in out.splitlines() if "tracking error during the move" in ln)
+    assert "(<= tolerance 0.050 mm/s)" in tracking and tracking.endswith("FAIL")
+    assert run_cli("seek", "--fast", "--config", cfg, "--json") == 1
+    data = json.loads(capsys.readouterr().out)
+    assert data["pass"] is False
+    assert data["checks"]["tracking_error_mm_s"] == {
+        "label": "tracking error during the move", "limit": "tolerance",
+        "limit_mm_s": pytest.approx(0.05), "pass": False}
+    assert data["verdict"].startswith("FAIL: tracking error during the move")
+
+
+def test_a_run_whose_seek_misses_the_tolerance_exits_1_with_its_limits_reported(
+        tmp_path, monkeypatch, capsys):
+    """The design is made for the configuration's tolerance; the seek test is then held to
+    0.05 mm/s, which no controller meets: the run stops at the RAM trial, flashes nothing,
+    names the check, and the summary and the report carry the limit it was held to."""
+    import dataclasses
+
+    import bench.plan
+
+    real = bench.plan.run_plan
+
+    def tight(cfg):
+        plan = real(cfg)
+        return dataclasses.replace(plan, seek=dataclasses.replace(plan.seek,
+                                                                  tolerance_m_s=0.05e-3))
+
+    monkeypatch.setattr(bench.plan, "run_plan", tight)
+    out = tmp_path / "tight"
+    assert run_cli("run", "--fast", "--out", out) == 1
+    assert "tracking error during the move" in capsys.readouterr().out
+    s = read_summary(out / "summary.json")
+    assert s["outcome"] == "FAIL" and s["flash"] is None and s["seek"] is None
+    assert "RAM trial: seek test failed (tracking error during the move" in s["error"]
+    m = s["measurements"]
+    assert m["flash.seek.tracking_error_mm_s"]["high"] == pytest.approx(0.05)
+    assert m["flash.seek.tracking_error_mm_s"]["pass"] is False
+    assert m["seek.residual_mm_s"]["high"] == pytest.approx(0.05)
+    assert m["seek.residual_mm_s"]["pass"] is None                # the final seek never ran
+    # the paper's controller (16) ran before the flash: both are reported, scored alike
+    comparison = s["seek_comparison"]
+    assert comparison["designed"]["source"] == "flash"
+    for entry in (comparison["designed"], comparison["paper"]):
+        assert entry["checks"]["tracking_error_mm_s"]["limit_mm_s"] == pytest.approx(0.05)
+        assert entry["pass"] is False
+    assert (out / "figures" / "seek.png").is_file()
+    assert (out / "figures" / "seek_comparison.png").is_file()
+    report = (out / "report.html").read_text()
+    assert "≤ 0.05 mm/s (tolerance)" in report and "paper&#x27;s controller (16)" in report
+
+
+def test_a_seek_of_zero_tracks_is_a_usage_error(capsys):
+    assert run_cli("seek", "--fast", "--tracks", "0") == 2
+    assert "at least one track" in _one_line(capsys.readouterr().err)
+
+
 # -- bad input ------------------------------------------------------------------------------
 def _one_line(err: str) -> str:
     lines = [ln for ln in err.strip().splitlines() if ln.startswith("fineseek: error:")]
