@@ -370,7 +370,7 @@ def _section_seek(s: Mapping[str, Any]) -> str:
 def _section_seek_comparison(c: Mapping[str, Any]) -> str:
     """The designed loop beside the paper's controller (16), the same figures and limits."""
     designed, paper = c.get("designed"), c["paper"]
-    source = {"final_seek": "final seek, booted from flash",
+    source = {"final_seek": "final seek",
               "flash": "the last seek of the flash procedure"}.get(
         (designed or {}).get("source"), (designed or {}).get("source") or "not run")
     head = ["figure", "limit", f"designed controller ({source})", "paper's controller (16)"]

@@ -75,8 +75,8 @@ def _seek(ctx, out) -> None:
 
     source, score = designed_seek(ctx)
     if score is not None:
-        title = "Seek test, booted from flash" if source == "final_seek" else \
-            "Seek test in the flash procedure"
+        title = "Final seek test" if source == "final_seek" else \
+            "Seek test of the flash procedure"
         plots.plot_seek(out / "seek.png", score, title=title)
     paper = ctx.state.get("paper_seek")
     if paper is not None:

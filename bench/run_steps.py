@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +27,9 @@ from bench.board_client import restoring
 from bench.errors import CheckFailed
 from bench.plan import RunPlan
 from bench.steps import Measurement, RunContext, Step, step
+
+if TYPE_CHECKING:
+    from bench.flashing import SeekVerdict
 
 log = logging.getLogger(__name__)
 
@@ -266,11 +270,11 @@ def paper_controller(ctx: RunContext) -> None:
     ctx.event("calibration", f"paper's controller (16): {score.describe()}", score.section())
 
 
-def _seek_verdict(ctx: RunContext, name: str):
+def _seek_verdict(ctx: RunContext, name: str) -> Callable[[Any], SeekVerdict]:
     """The seek test handed to the flash procedure (RAM trial and health check); each one's
     figures are the flash step's ``flash.seek.*`` measurements (the last one stays)."""
 
-    def run(_master):
+    def run(_master: Any) -> SeekVerdict:
         plan = _plan(ctx)
         trials = ctx.state.setdefault(name, [])
         score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
@@ -341,11 +345,13 @@ def write_bytes(path: Path, data: bytes) -> None:
 def final_seek_step(plan: RunPlan) -> Step:
     """The ``final_seek`` step, its figures declared with the plan's limits."""
     return Step("final_seek", _final_seek, seek_test.measurements(
-        plan.seek, which="final seek test, on the controller booted from flash"))
+        plan.seek, which="final seek test, on the controller the board runs after the flash "
+                         "step (booted from flash; the RAM page with --ram-only)"))
 
 
 def _final_seek(ctx: RunContext) -> None:
-    """Seek test on the controller the board booted from flash (paper Fig. 11)."""
+    """Seek test on the controller the board booted from flash (the RAM page with
+    ``--ram-only``), paper Fig. 11."""
     plan = _plan(ctx)
     score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
                                   rec=_rec(ctx), name="seek_final")
@@ -387,7 +393,7 @@ def seek_comparison(ctx: RunContext) -> None:
         "paper": paper.section()})
 
 
-def designed_seek(ctx: RunContext):
+def designed_seek(ctx: RunContext) -> tuple[str | None, seek_test.SeekScore | None]:
     """``(source, score)`` of the designed controller's latest seek test: the final seek, else
     the last seek of the flash procedure (RAM trial or health check); ``(None, None)`` if
     none ran."""

@@ -83,6 +83,7 @@ def figure_calls(tmp_path):
     spectrum = np.where(np.isclose(f % 120.0, 0.0, atol=3), 1e-3, 1e-6)
     loops = plots.loop_responses(C16, box_plants(), F)
     s = 2j * np.pi * F
+    failing, designed, paper = seek_score(1.5e-3), seek_score(), seek_score(8 * 2.5e-4)
     return {
         "disturbance_spectra": lambda p: plots.plot_disturbance_spectra(
             p, {7200: (f, spectrum), 3600: (f, spectrum / 2)},
@@ -94,9 +95,9 @@ def figure_calls(tmp_path):
         "loop_bode": lambda p: plots.plot_loop_bode(p, F, loops, weight=W15(s)),
         "gain_adjustment": lambda p: plots.plot_gain_adjustment(
             p, [8.3, -2.1, 0.4, 0.03], [1.0, 0.55, 0.63, 0.625], frequency_hz=1170.0),
-        "seek": lambda p: plots.plot_seek(p, seek_score(1.5e-3)),
+        "seek": lambda p: plots.plot_seek(p, failing),
         "seek_comparison": lambda p: plots.plot_seek_comparison(
-            p, {"designed": seek_score(), "paper (16)": seek_score(8 * 2.5e-4)}),
+            p, {"designed": designed, "paper (16)": paper}),
     }
 
 
