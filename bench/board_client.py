@@ -282,7 +282,7 @@ class BoardClient:
     def running_controller(self) -> RunningController:
         """Read the controller the loop runs back from the board and decode it (never
         assumed): the ECU page's image, checked against the board's ``controller_crc``."""
-        from protocol import CalPageMode, XcpError, image
+        from protocol import CalPageMode, image
         from protocol.memory_map import BOARD_MAP, ControllerSource
 
         ident = self.identify()
@@ -292,7 +292,7 @@ class BoardClient:
         try:
             img = image.unpack(data, expected_format=ident.dsp,
                                expected_loop_rate_hz=ident.loop_rate_hz)
-        except XcpError as exc:
+        except image.ImageError as exc:  # the data came from the board: a board error
             raise LinkError(f"the board's calibration page {page} holds no valid image: "
                             f"{exc}") from None
         crc = int(img.crc32)

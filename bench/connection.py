@@ -119,8 +119,8 @@ def _load_object(spec: str, what: str) -> Any:
 
 
 def _can_ids(args: argparse.Namespace):
-    from protocol import XcpError
     from protocol.can_transport import CanIds
+    from protocol.errors import XcpArgumentError
 
     tx, rx = DEFAULT_CAN_IDS
     if args.can_ids:
@@ -131,7 +131,7 @@ def _can_ids(args: argparse.Namespace):
                              "0x7F0,0x7F1") from None
     try:
         return CanIds(tx, rx, extended=args.extended_ids)
-    except XcpError as exc:
+    except XcpArgumentError as exc:
         raise UsageError(f"--can-ids: {exc}") from None
 
 

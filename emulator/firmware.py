@@ -89,9 +89,9 @@ class KeyPolicy:
     max_lockout_s: float = 60.0
 
 
-def _slave_error(code: ErrorCode, message: str) -> XcpSlaveError:
+def _slave_error(message: str, code: ErrorCode) -> XcpSlaveError:
     log.info("refused: %s (%s)", message, code.name)
-    return XcpSlaveError(code, message)
+    return XcpSlaveError(message, code)
 
 
 class Firmware(SlaveBackend):
@@ -288,7 +288,7 @@ class Firmware(SlaveBackend):
 
     def _require_idle(self, what: str) -> None:
         if self.busy_capturing:
-            raise _slave_error(ErrorCode.ERR_CMD_BUSY, f"{what}: a capture is running")
+            raise _slave_error(f"{what}: a capture is running", ErrorCode.ERR_CMD_BUSY)
 
     # ------------------------------------------------------------------------------------
     # SlaveBackend: memory
@@ -296,8 +296,8 @@ class Firmware(SlaveBackend):
     def _segment(self, address: int, n: int) -> Segment:
         seg = self.map.segment_at(address, max(n, 1))
         if seg is None:
-            raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE,
-                               f"0x{address:08X}+{n} is outside every segment")
+            raise _slave_error(f"0x{address:08X}+{n} is outside every segment",
+                               ErrorCode.ERR_OUT_OF_RANGE)
         return seg
 
     def read(self, address: int, n: int) -> bytes:
@@ -324,13 +324,13 @@ class Firmware(SlaveBackend):
         seg = self._segment(address, len(data))
         if seg.access != "RW":
             how = "only through PROGRAM" if seg.kind == "FLASH" else "read only"
-            raise _slave_error(ErrorCode.ERR_WRITE_PROTECTED, f"{seg.name} is {how}")
+            raise _slave_error(f"{seg.name} is {how}", ErrorCode.ERR_WRITE_PROTECTED)
         with self._lock:
             if seg.name == "CAL":
                 self._require_idle("calibration write")
                 if self._xcp_page == 1:
-                    raise _slave_error(ErrorCode.ERR_WRITE_PROTECTED,
-                                       "calibration page 1 (reference) is read only")
+                    raise _slave_error("calibration page 1 (reference) is read only",
+                                       ErrorCode.ERR_WRITE_PROTECTED)
                 off = address - seg.address
                 self._memory["CAL"][off:off + len(data)] = data
                 return
@@ -340,22 +340,22 @@ class Firmware(SlaveBackend):
         self._require_idle("parameter write")
         items = self.map.items_in(address, len(data))
         if not items:
-            raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE,
-                               f"0x{address:08X}+{len(data)} holds no parameter")
+            raise _slave_error(f"0x{address:08X}+{len(data)} holds no parameter",
+                               ErrorCode.ERR_OUT_OF_RANGE)
         mem = bytearray(self._memory[seg.name])
         off = address - seg.address
         mem[off:off + len(data)] = data
         new: dict[str, object] = {}
         for it in items:
             if it.address < address or it.end > address + len(data):
-                raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE,
-                                   f"write covers part of {it.name}; write whole items")
+                raise _slave_error(f"write covers part of {it.name}; write whole items",
+                                   ErrorCode.ERR_OUT_OF_RANGE)
             a = it.address - seg.address
             value = it.decode(bytes(mem[a:a + it.size]))
             try:
                 it.check(np.asarray(value))
             except MemoryMapError as exc:  # limits, enumeration, NaN
-                raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE, str(exc)) from None
+                raise _slave_error(str(exc), ErrorCode.ERR_OUT_OF_RANGE) from None
             new[it.name] = value
         # everything checked: apply the side effects, then commit the bytes
         if "rpm" in new:
@@ -514,8 +514,8 @@ class Firmware(SlaveBackend):
         now = self._clock()
         until = self._locked_until.get(r, 0.0)
         if now < until:
-            raise _slave_error(ErrorCode.ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE,
-                               f"{Resource(r).name}: wrong key, locked for {until - now:.2f} s")
+            raise _slave_error(f"{Resource(r).name}: wrong key, locked for {until - now:.2f} s",
+                               ErrorCode.ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE)
         seed = secrets.token_bytes(8)
         self._seeds[r] = seed
         return seed
@@ -542,14 +542,14 @@ class Firmware(SlaveBackend):
     @staticmethod
     def _check_page(segment: int, page: int) -> None:
         if segment != 0:
-            raise _slave_error(ErrorCode.ERR_SEGMENT_NOT_VALID, f"no calibration segment {segment}")
+            raise _slave_error(f"no calibration segment {segment}", ErrorCode.ERR_SEGMENT_NOT_VALID)
         if page not in (0, 1):
-            raise _slave_error(ErrorCode.ERR_PAGE_NOT_VALID, f"segment 0 has no page {page}")
+            raise _slave_error(f"segment 0 has no page {page}", ErrorCode.ERR_PAGE_NOT_VALID)
 
     def set_cal_page(self, mode: CalPageMode, segment: int, page: int) -> None:
         mode = CalPageMode(int(mode))
         if not mode & (CalPageMode.ECU | CalPageMode.XCP):
-            raise _slave_error(ErrorCode.ERR_MODE_NOT_VALID, f"SET_CAL_PAGE mode 0x{int(mode):02X}")
+            raise _slave_error(f"SET_CAL_PAGE mode 0x{int(mode):02X}", ErrorCode.ERR_MODE_NOT_VALID)
         if mode & CalPageMode.ALL:
             segment = 0
         self._check_page(segment, page)
@@ -569,15 +569,15 @@ class Firmware(SlaveBackend):
             return self._ecu_page
         if mode == CalPageMode.XCP:
             return self._xcp_page
-        raise _slave_error(ErrorCode.ERR_MODE_NOT_VALID, f"GET_CAL_PAGE mode 0x{mode:02X}")
+        raise _slave_error(f"GET_CAL_PAGE mode 0x{mode:02X}", ErrorCode.ERR_MODE_NOT_VALID)
 
     def copy_cal_page(self, source_segment: int, source_page: int, dest_segment: int,
                       dest_page: int) -> None:
         self._check_page(source_segment, source_page)
         self._check_page(dest_segment, dest_page)
         if dest_page == 1:
-            raise _slave_error(ErrorCode.ERR_WRITE_PROTECTED,
-                               "page 1 is the flash reference: program a bank instead")
+            raise _slave_error("page 1 is the flash reference: program a bank instead",
+                               ErrorCode.ERR_WRITE_PROTECTED)
         with self._lock:
             self._require_idle("COPY_CAL_PAGE")
             if source_page == 1:
@@ -602,8 +602,8 @@ class Firmware(SlaveBackend):
     def _flash_segment(self, address: int, length: int) -> Segment:
         seg = self.map.segment_at(address, max(length, 1))
         if seg is None or seg.kind != "FLASH":
-            raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE,
-                               f"0x{address:08X}+{length} is not flash memory")
+            raise _slave_error(f"0x{address:08X}+{length} is not flash memory",
+                               ErrorCode.ERR_OUT_OF_RANGE)
         return seg
 
     def program_start(self) -> None:
@@ -615,13 +615,12 @@ class Firmware(SlaveBackend):
         seg = self._flash_segment(address, length)
         off = address - seg.address
         if off % seg.sector_size or length % seg.sector_size or length == 0:
-            raise _slave_error(ErrorCode.ERR_OUT_OF_RANGE,
-                               f"erase 0x{address:08X}+{length}: whole {seg.sector_size}-byte "
-                               "sectors only")
+            raise _slave_error(f"erase 0x{address:08X}+{length}: whole {seg.sector_size}-byte "
+                               "sectors only", ErrorCode.ERR_OUT_OF_RANGE)
         with self._lock:
             if seg.name in self._protected_banks():
-                raise _slave_error(ErrorCode.ERR_ACCESS_DENIED,
-                                   f"{seg.name} is the bank in use: it is never erased")
+                raise _slave_error(f"{seg.name} is the bank in use: it is never erased",
+                                   ErrorCode.ERR_ACCESS_DENIED)
             self._memory[seg.name][off:off + length] = b"\xff" * length
         log.info("erased %s (0x%08X, %d bytes)", seg.name, address, length)
 
@@ -630,12 +629,12 @@ class Firmware(SlaveBackend):
         off = address - seg.address
         with self._lock:
             if seg.name in self._protected_banks():
-                raise _slave_error(ErrorCode.ERR_ACCESS_DENIED,
-                                   f"{seg.name} is the bank in use: it is never reprogrammed")
+                raise _slave_error(f"{seg.name} is the bank in use: it is never reprogrammed",
+                                   ErrorCode.ERR_ACCESS_DENIED)
             mem = self._memory[seg.name]
             if any(b != 0xFF for b in mem[off:off + len(data)]):
-                raise _slave_error(ErrorCode.ERR_SEQUENCE,
-                                   f"{seg.name} 0x{address:08X}+{len(data)} is not erased")
+                raise _slave_error(f"{seg.name} 0x{address:08X}+{len(data)} is not erased",
+                                   ErrorCode.ERR_SEQUENCE)
             mem[off:off + len(data)] = data
         log.debug("programmed %s 0x%08X+%d", seg.name, address, len(data))
 

@@ -19,6 +19,8 @@ from protocol.constants import (
     Resource,
 )
 from protocol.errors import (
+    DataError,
+    ProtocolError,
     XcpArgumentError,
     XcpError,
     XcpFramingError,
@@ -27,6 +29,7 @@ from protocol.errors import (
     XcpResponseError,
     XcpSlaveError,
     XcpTimeoutError,
+    XcpTransportError,
     XcpVerifyError,
 )
 from protocol.master import Master, Timeouts
@@ -51,6 +54,8 @@ __all__ = [
     "ErrorCode",
     "IdType",
     "Resource",
+    "DataError",
+    "ProtocolError",
     "XcpArgumentError",
     "XcpError",
     "XcpFramingError",
@@ -59,6 +64,7 @@ __all__ = [
     "XcpResponseError",
     "XcpSlaveError",
     "XcpTimeoutError",
+    "XcpTransportError",
     "XcpVerifyError",
     "Master",
     "Timeouts",

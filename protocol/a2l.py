@@ -22,14 +22,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.errors import XcpError
+from protocol.errors import DataError
 from protocol.memory_map import BOARD_MAP, Item, MemoryMap, Segment
 
 ASAP2_VERSION = (1, 71)
 XCP_VERSION = 0x0100
 
 
-class A2lError(XcpError):
+class A2lError(DataError):
     """An A2L file cannot be written from, or read into, the form asked for."""
 
 

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.errors import XcpError
+from protocol.errors import DataError
 
 
-class FormatError(XcpError):
+class FormatError(DataError):
     """A controller does not fit the board's fixed-point format."""
 
 

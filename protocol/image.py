@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.dsp_format import DEFAULT_FORMAT, DspFormat, FixedPointController, FormatError
-from protocol.errors import XcpError
+from protocol.errors import DataError
 
 MAGIC = b"FSCI"
 IMAGE_VERSION = 1
@@ -62,7 +62,7 @@ OFFSETS = {
 }
 
 
-class ImageError(XcpError):
+class ImageError(DataError):
     """A coefficient image is malformed, corrupt or for another board (the message says which)."""
 
 

@@ -21,10 +21,10 @@ import numpy as np
 
 from protocol import image
 from protocol.dsp_format import DEFAULT_FORMAT
-from protocol.errors import XcpError
+from protocol.errors import DataError
 
 
-class MemoryMapError(XcpError):
+class MemoryMapError(DataError):
     """An unknown item or segment name, or an address no item covers."""
 
 

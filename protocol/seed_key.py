@@ -18,6 +18,7 @@ import hmac
 from collections.abc import Callable
 
 from protocol.constants import Resource
+from protocol.errors import XcpArgumentError
 
 __all__ = ["KeyFunction", "DEFAULT_SECRET", "hmac_key_function", "default_key_function"]
 
@@ -31,7 +32,7 @@ DEFAULT_SECRET = b"fineseek-lab-key"
 def hmac_key_function(secret: bytes = DEFAULT_SECRET, length: int = 8) -> KeyFunction:
     """Return a key function: HMAC-SHA256(secret, resource byte + seed)[:length]."""
     if not 1 <= length <= 32:
-        raise ValueError(f"key length must be 1..32 bytes, got {length}")
+        raise XcpArgumentError(f"key length must be 1..32 bytes, got {length}")
 
     def key_function(resource: Resource, seed: bytes) -> bytes:
         digest = hmac.new(secret, bytes([int(resource)]) + bytes(seed), hashlib.sha256)

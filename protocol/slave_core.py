@@ -40,7 +40,7 @@ from protocol.constants import (
     command_name,
     error_name,
 )
-from protocol.errors import XcpSlaveError
+from protocol.errors import XcpArgumentError, XcpSlaveError
 
 __all__ = ["SlaveBackend", "SlaveConfig", "XcpSlave"]
 
@@ -74,7 +74,7 @@ class SlaveBackend(ABC):
     # -- seed and key ----------------------------------------------------------------------
     def get_seed(self, resource: Resource) -> bytes:
         """Return a fresh seed for unlocking ``resource`` (one of CAL_PAG, PGM)."""
-        raise XcpSlaveError(ErrorCode.ERR_OUT_OF_RANGE, "this board has no seed/key")
+        raise XcpSlaveError("this board has no seed/key", ErrorCode.ERR_OUT_OF_RANGE)
 
     def unlock(self, resource: Resource, key: bytes) -> bool:
         """Return whether ``key`` unlocks ``resource`` for the seed last returned."""
@@ -83,34 +83,34 @@ class SlaveBackend(ABC):
     # -- calibration pages -----------------------------------------------------------------
     def set_cal_page(self, mode: CalPageMode, segment: int, page: int) -> None:
         """Select ``page`` of ``segment`` for the ECU and/or XCP access given by ``mode``."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board has no calibration pages")
+        raise XcpSlaveError("this board has no calibration pages", ErrorCode.ERR_CMD_UNKNOWN)
 
     def get_cal_page(self, mode: CalPageMode, segment: int) -> int:
         """Return the page of ``segment`` active for ``mode`` (ECU or XCP access)."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board has no calibration pages")
+        raise XcpSlaveError("this board has no calibration pages", ErrorCode.ERR_CMD_UNKNOWN)
 
     def copy_cal_page(
         self, source_segment: int, source_page: int, dest_segment: int, dest_page: int
     ) -> None:
         """Copy a calibration page onto another one."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board has no calibration pages")
+        raise XcpSlaveError("this board has no calibration pages", ErrorCode.ERR_CMD_UNKNOWN)
 
     # -- programming -----------------------------------------------------------------------
     def program_start(self) -> None:
         """Enter the programming state (PROGRAM_START); may refuse with ERR_GENERIC."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board cannot be programmed")
+        raise XcpSlaveError("this board cannot be programmed", ErrorCode.ERR_CMD_UNKNOWN)
 
     def program_clear(self, address: int, length: int) -> None:
         """Erase ``length`` bytes of non-volatile memory from ``address`` (absolute mode)."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board cannot be programmed")
+        raise XcpSlaveError("this board cannot be programmed", ErrorCode.ERR_CMD_UNKNOWN)
 
     def program(self, address: int, data: bytes) -> None:
         """Program ``data`` at ``address`` (the whole PROGRAM block at once)."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board cannot be programmed")
+        raise XcpSlaveError("this board cannot be programmed", ErrorCode.ERR_CMD_UNKNOWN)
 
     def program_reset(self) -> None:
         """Leave programming and reboot (PROGRAM_RESET); the session ends afterwards."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "this board cannot be programmed")
+        raise XcpSlaveError("this board cannot be programmed", ErrorCode.ERR_CMD_UNKNOWN)
 
     # -- status, identification, user command ----------------------------------------------
     def busy(self, command: Command) -> bool:
@@ -126,7 +126,7 @@ class SlaveBackend(ABC):
 
     def user_cmd(self, sub_command: int, payload: bytes) -> bytes:
         """Execute USER_CMD ``sub_command``; return the bytes after the positive PID."""
-        raise XcpSlaveError(ErrorCode.ERR_CMD_UNKNOWN, "no user commands")
+        raise XcpSlaveError("no user commands", ErrorCode.ERR_CMD_UNKNOWN)
 
     def on_connect(self) -> None:  # noqa: B027 - optional hook, empty by design
         """Called after every successful CONNECT."""
@@ -178,13 +178,13 @@ class SlaveConfig:
 
     def __post_init__(self) -> None:
         if not 8 <= self.max_cto <= 255:
-            raise ValueError(f"max_cto must be in 8..255 bytes, got {self.max_cto}")
+            raise XcpArgumentError(f"max_cto must be in 8..255 bytes, got {self.max_cto}")
         if not 8 <= self.max_dto <= 0xFFFF:
-            raise ValueError(f"max_dto must be in 8..65535 bytes, got {self.max_dto}")
+            raise XcpArgumentError(f"max_dto must be in 8..65535 bytes, got {self.max_dto}")
         if not 1 <= self.max_bs <= 255:
-            raise ValueError(f"max_bs must be in 1..255 packets, got {self.max_bs}")
+            raise XcpArgumentError(f"max_bs must be in 1..255 packets, got {self.max_bs}")
         if Resource(self.protected) & ~_SUPPORTED_RESOURCES:
-            raise ValueError("only CAL_PAG and PGM can be protected (DAQ/STIM not supported)")
+            raise XcpArgumentError("only CAL_PAG and PGM can be protected (DAQ/STIM not supported)")
 
 
 class _Reply(Exception):

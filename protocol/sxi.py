@@ -29,7 +29,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Any
 
-from protocol.errors import XcpArgumentError, XcpFramingError
+from protocol.errors import XcpArgumentError, XcpFramingError, XcpTransportError
 from protocol.slave_core import XcpSlave
 from protocol.transport import serve
 from protocol.wire_time import WirePacer, WireTimeModel
@@ -359,8 +359,10 @@ class SerialTransport:
 
             try:
                 port = serial.serial_for_url(port, baudrate=baudrate, timeout=poll_s)
-            except (serial.SerialException, ValueError) as exc:
-                raise XcpArgumentError(f"cannot open serial port {port!r}: {exc}") from exc
+            except ValueError as exc:  # not a URL pyserial knows, or a bad setting
+                raise XcpArgumentError(f"serial port {port!r}: {exc}") from exc
+            except serial.SerialException as exc:  # no such device, busy, refused
+                raise XcpTransportError(f"cannot open serial port {port!r}: {exc}") from exc
         else:
             port.timeout = poll_s
         self.port = port

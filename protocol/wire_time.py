@@ -24,6 +24,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from protocol.errors import XcpArgumentError
+
 __all__ = ["WireTimeModel", "WirePacer", "can_dlc_length", "CAN_FD_LENGTHS"]
 
 #: Valid CAN FD payload lengths (DLC 0..15).
@@ -33,7 +35,8 @@ CAN_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 def can_dlc_length(n: int, fd: bool) -> int:
     """Return the smallest valid CAN (FD) payload length holding ``n`` bytes."""
     if n < 0 or n > (64 if fd else 8):
-        raise ValueError(f"{n} bytes do not fit one {'CAN FD' if fd else 'classic CAN'} frame")
+        kind = "CAN FD" if fd else "classic CAN"
+        raise XcpArgumentError(f"{n} bytes do not fit one {kind} frame")
     for length in CAN_FD_LENGTHS:
         if length >= n:
             return length
@@ -170,11 +173,11 @@ class WireTimeModel:
 
     def __post_init__(self) -> None:
         if self.kind not in ("can", "canfd", "sxi"):
-            raise ValueError(f"wire kind must be 'can', 'canfd' or 'sxi', got {self.kind!r}")
+            raise XcpArgumentError(f"wire kind must be 'can', 'canfd' or 'sxi', got {self.kind!r}")
         if not self.bitrate > 0:
-            raise ValueError(f"bit rate must be positive, got {self.bitrate}")
+            raise XcpArgumentError(f"bit rate must be positive, got {self.bitrate}")
         if self.data_bitrate is not None and not self.data_bitrate > 0:
-            raise ValueError(f"data bit rate must be positive, got {self.data_bitrate}")
+            raise XcpArgumentError(f"data bit rate must be positive, got {self.data_bitrate}")
 
     # -- CAN -------------------------------------------------------------------------------
     def can_frame_bits(self, can_id: int, data: bytes) -> tuple[int, int]:
@@ -245,7 +248,7 @@ class WirePacer:
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         if max_lead_s < 0:
-            raise ValueError(f"max_lead_s must be >= 0, got {max_lead_s}")
+            raise XcpArgumentError(f"max_lead_s must be >= 0, got {max_lead_s}")
         self.max_lead_s = max_lead_s
         self._clock = clock
         self._sleep = sleep

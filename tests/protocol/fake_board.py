@@ -53,8 +53,8 @@ class FakeBoard(SlaveBackend):
             if base <= address and address + n <= base + len(buf):
                 return buf, address - base, writable
         if SECRET_BASE <= address < SECRET_BASE + 16:
-            raise XcpSlaveError(ErrorCode.ERR_ACCESS_DENIED, "secret area")
-        raise XcpSlaveError(ErrorCode.ERR_OUT_OF_RANGE, f"0x{address:08X}+{n} unmapped")
+            raise XcpSlaveError("secret area", ErrorCode.ERR_ACCESS_DENIED)
+        raise XcpSlaveError(f"0x{address:08X}+{n} unmapped", ErrorCode.ERR_OUT_OF_RANGE)
 
     def read(self, address: int, n: int) -> bytes:
         buf, offset, _ = self._region(address, n)
@@ -63,7 +63,7 @@ class FakeBoard(SlaveBackend):
     def write(self, address: int, data: bytes) -> None:
         buf, offset, writable = self._region(address, len(data))
         if not writable:
-            raise XcpSlaveError(ErrorCode.ERR_WRITE_PROTECTED, f"0x{address:08X} read only")
+            raise XcpSlaveError(f"0x{address:08X} read only", ErrorCode.ERR_WRITE_PROTECTED)
         buf[offset : offset + len(data)] = data
 
     # seed and key ------------------------------------------------------------------------
@@ -79,28 +79,28 @@ class FakeBoard(SlaveBackend):
     # pages -------------------------------------------------------------------------------
     def set_cal_page(self, mode, segment, page):
         if segment != 0:
-            raise XcpSlaveError(ErrorCode.ERR_SEGMENT_NOT_VALID, f"segment {segment}")
+            raise XcpSlaveError(f"segment {segment}", ErrorCode.ERR_SEGMENT_NOT_VALID)
         if page not in (0, 1):
-            raise XcpSlaveError(ErrorCode.ERR_PAGE_NOT_VALID, f"page {page}")
+            raise XcpSlaveError(f"page {page}", ErrorCode.ERR_PAGE_NOT_VALID)
         if not mode & (CalPageMode.ECU | CalPageMode.XCP):
-            raise XcpSlaveError(ErrorCode.ERR_MODE_NOT_VALID, f"mode {mode}")
+            raise XcpSlaveError(f"mode {mode}", ErrorCode.ERR_MODE_NOT_VALID)
         for bit in (CalPageMode.ECU, CalPageMode.XCP):
             if mode & bit:
                 self.pages[bit] = page
 
     def get_cal_page(self, mode, segment):
         if segment != 0:
-            raise XcpSlaveError(ErrorCode.ERR_SEGMENT_NOT_VALID, f"segment {segment}")
+            raise XcpSlaveError(f"segment {segment}", ErrorCode.ERR_SEGMENT_NOT_VALID)
         return self.pages[mode]
 
     def copy_cal_page(self, source_segment, source_page, dest_segment, dest_page):
         if source_segment != 0 or dest_segment != 0:
-            raise XcpSlaveError(ErrorCode.ERR_SEGMENT_NOT_VALID, "segment")
+            raise XcpSlaveError("segment", ErrorCode.ERR_SEGMENT_NOT_VALID)
         pages = {0: self.ram, 1: self.reference}
         if source_page not in pages or dest_page not in pages:
-            raise XcpSlaveError(ErrorCode.ERR_PAGE_NOT_VALID, "page")
+            raise XcpSlaveError("page", ErrorCode.ERR_PAGE_NOT_VALID)
         if dest_page == 1:
-            raise XcpSlaveError(ErrorCode.ERR_WRITE_PROTECTED, "reference page is read only")
+            raise XcpSlaveError("reference page is read only", ErrorCode.ERR_WRITE_PROTECTED)
         pages[dest_page][:] = pages[source_page]
 
     # programming -------------------------------------------------------------------------
@@ -109,13 +109,13 @@ class FakeBoard(SlaveBackend):
 
     def _flash_range(self, address, n):
         if not (FLASH_BASE <= address and address + n <= FLASH_BASE + FLASH_SIZE):
-            raise XcpSlaveError(ErrorCode.ERR_OUT_OF_RANGE, "outside flash")
+            raise XcpSlaveError("outside flash", ErrorCode.ERR_OUT_OF_RANGE)
         return address - FLASH_BASE
 
     def program_clear(self, address, length):
         offset = self._flash_range(address, length)
         if offset % SECTOR or length % SECTOR:
-            raise XcpSlaveError(ErrorCode.ERR_OUT_OF_RANGE, "erase whole 1 KiB sectors")
+            raise XcpSlaveError("erase whole 1 KiB sectors", ErrorCode.ERR_OUT_OF_RANGE)
         self.flash[offset : offset + length] = b"\xff" * length
 
     def program(self, address, data):

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol import XcpError, image
+from protocol import DataError, XcpError, image
 from protocol.dsp_format import DEFAULT_FORMAT, FixedPointController
 
 RATE = 500_000
@@ -109,8 +109,8 @@ def test_an_image_for_another_board_is_refused_with_the_differences_named():
         image.unpack(data, expected_loop_rate_hz=250_000)
 
 
-def test_image_errors_are_protocol_errors_and_pack_checks_its_input():
-    assert issubclass(image.ImageError, XcpError)
+def test_image_errors_are_data_errors_and_pack_checks_its_input():
+    assert issubclass(image.ImageError, DataError) and not issubclass(image.ImageError, XcpError)
     with pytest.raises(image.ImageError, match="whole number"):
         image.pack(_controller(1), 500_000.5)
     with pytest.raises(image.ImageError, match="whole number"):

@@ -6,7 +6,7 @@ import struct
 
 import pytest
 
-from protocol import XcpError, image
+from protocol import DataError, XcpError, image
 from protocol.dsp_format import FixedPointController
 from protocol.memory_map import (
     BOARD_MAP,
@@ -70,7 +70,7 @@ def test_values_are_checked_against_limits_and_enumerations():
         BOARD_MAP.item("cal_coefficients").encode([1, 2, 3])
     with pytest.raises(MemoryMapError, match="no item 'rmp'"):
         BOARD_MAP.item("rmp")
-    assert issubclass(MemoryMapError, XcpError)
+    assert issubclass(MemoryMapError, DataError) and not issubclass(MemoryMapError, XcpError)
 
 
 def test_calibration_items_sit_where_the_image_puts_its_fields():

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.errors import XcpArgumentError, XcpFramingError
+from protocol.errors import XcpArgumentError, XcpFramingError, XcpTransportError
 from protocol.master import Master, Timeouts
 from protocol.slave_core import SlaveConfig, XcpSlave
 from protocol.sxi import (
@@ -151,9 +151,13 @@ def test_serial_transport_over_pyserial_loop_url():
         transport.close()
 
 
-def test_bad_url_is_one_clear_error():
-    with pytest.raises(XcpArgumentError, match="cannot open serial port"):
+def test_bad_url_is_a_data_error_and_a_missing_device_a_link_error(tmp_path):
+    with pytest.raises(XcpArgumentError, match="serial port 'nosuchscheme://x'"):
         SerialTransport("nosuchscheme://x")
+    missing = str(tmp_path / "ttyUSB9")
+    with pytest.raises(XcpTransportError, match="cannot open serial port") as info:
+        SerialTransport(missing)
+    assert isinstance(info.value, ConnectionError)
 
 
 class FdPort:
