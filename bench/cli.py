@@ -11,7 +11,7 @@ import importlib
 import logging
 import sys
 
-from bench.errors import EXIT_USAGE, BenchError
+from bench.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_for
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
 COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "seek",
@@ -45,6 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``fineseek ARGV``; return the exit code.
+
+    Every error of the libraries ends here as one line ``fineseek: error: ...`` on stderr
+    and the exit code of :data:`bench.errors.EXIT_CODES`; ``--debug`` shows the traceback
+    instead. An exception the table does not know is a bug and keeps its traceback.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.debug else logging.INFO if args.verbose else logging.WARNING
@@ -54,14 +60,20 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("fineseek: interrupted", file=sys.stderr)
-        return 130
-    except BenchError as exc:
-        if args.debug:
+    except BaseException as exc:  # noqa: BLE001 - sorted by the table, unknown ones re-raised
+        code = exit_code_for(exc)
+        if code is None or (args.debug and code != EXIT_INTERRUPTED):
             raise
-        print(f"fineseek: error: {exc}", file=sys.stderr)
-        return exc.exit_code
+        if code == EXIT_INTERRUPTED:
+            print("fineseek: interrupted", file=sys.stderr)
+        else:
+            print(f"fineseek: error: {_one_line(exc)}", file=sys.stderr)
+        return code
+
+
+def _one_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -7,7 +7,8 @@ through callbacks (``on_event``) and files in the run directory. No threads: ste
 after the other in the caller's thread, so Ctrl-C arrives as :class:`KeyboardInterrupt` in the
 step that was running.
 
-A session ends with an :class:`Outcome`:
+A session ends with an :class:`Outcome`; the exit code of a step's exception comes from the
+CLI's table, :data:`bench.errors.EXIT_CODES`:
 
 ========  =====  ==========================================================================
 outcome   exit   when
@@ -16,7 +17,7 @@ PASS      0      every step ran and every declared measurement is within its lim
 FAIL      1      a measurement is outside its limits, a step raised
                  :class:`~bench.errors.CheckFailed`, or the design is infeasible
 ERROR     3      the link or the board failed (:class:`~bench.errors.LinkError`,
-                 :class:`protocol.XcpError`); 2 for a usage or configuration error
+                 :class:`protocol.XcpError`); 2 for a usage, configuration or data error
 ABORTED   130    the operator pressed Ctrl-C
 ========  =====  ==========================================================================
 
@@ -49,7 +50,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from bench.errors import EXIT_CHECK_FAILED, EXIT_LINK, EXIT_USAGE, BenchError, CheckFailed
+from bench.errors import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_LINK, exit_code_for
 from bench.summary import (
     atomic_write_text,
     build_summary,
@@ -74,7 +75,7 @@ __all__ = [
 
 log = logging.getLogger("fineseek.steps")
 
-EXIT_ABORTED = 130
+EXIT_ABORTED = EXIT_INTERRUPTED
 """Exit code of an aborted run (the shell's convention for SIGINT)."""
 
 EventHook = Callable[[str, str, Mapping[str, Any]], None]
@@ -88,12 +89,6 @@ class Outcome(StrEnum):
     FAIL = "FAIL"
     ERROR = "ERROR"
     ABORTED = "ABORTED"
-
-    @property
-    def exit_code(self) -> int:
-        """The CLI's exit code for this outcome (ERROR: 3, the link/board case)."""
-        return {"PASS": 0, "FAIL": EXIT_CHECK_FAILED, "ERROR": EXIT_LINK,
-                "ABORTED": EXIT_ABORTED}[self.value]
 
 
 def _utc_now() -> str:
@@ -486,24 +481,14 @@ class RunResult:
 
 
 def _classify(exc: BaseException) -> tuple[Outcome, int, bool]:
-    """Map an exception from a step to (outcome, exit code, expected?)."""
-    if isinstance(exc, KeyboardInterrupt):
-        return Outcome.ABORTED, EXIT_ABORTED, True
-    if isinstance(exc, CheckFailed):
-        return Outcome.FAIL, EXIT_CHECK_FAILED, True
-    if isinstance(exc, BenchError):
-        return Outcome.ERROR, exc.exit_code, True
-    from protocol.errors import XcpError
-
-    if isinstance(exc, XcpError):
-        return Outcome.ERROR, EXIT_LINK, True
-    from design.errors import ConfigError, DesignError
-
-    if isinstance(exc, ConfigError):
-        return Outcome.ERROR, EXIT_USAGE, True
-    if isinstance(exc, DesignError):  # infeasible or failed verification: a failed check
-        return Outcome.FAIL, EXIT_CHECK_FAILED, True
-    return Outcome.ERROR, EXIT_LINK, False
+    """Map an exception from a step to (outcome, exit code, expected?) by the CLI's table
+    (:data:`bench.errors.EXIT_CODES`); one the table does not know is an unexpected ERROR."""
+    code = exit_code_for(exc)
+    if code is None:
+        return Outcome.ERROR, EXIT_LINK, False
+    outcome = {EXIT_CHECK_FAILED: Outcome.FAIL, EXIT_ABORTED: Outcome.ABORTED}.get(
+        code, Outcome.ERROR)
+    return outcome, code, True
 
 
 def _one_line(exc: BaseException) -> str:

@@ -1,0 +1,236 @@
+"""What every `fineseek` command does when things go wrong: a value out of range, a board that
+never answers, a link lost in the middle of a session, a bad file. Each ends with one line
+``fineseek: error: ...`` (no traceback), the README's exit code (2 usage or a bad file, 3 the
+link or the board) and no half-written output file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from bench.cli import main
+from bench.errors import CheckFailed
+from bench.steps import Session, Step
+from emulator.board import serve_serial_board
+from emulator.board_pty import PtyPort
+from emulator.firmware import Firmware
+from protocol import XcpLinkLostError, image
+from protocol.constants import Command
+from protocol.dsp_format import FixedPointController
+
+SHORT = ("--timeout", "0.1")
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_error_line(err: str) -> str:
+    """The single ``fineseek: error:`` line (log warnings may precede it), no traceback."""
+    assert "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("fineseek: error:")]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def image_file(tmp_path_factory) -> Path:
+    """A valid coefficient image (the factory controller at 1.1 x its gain)."""
+    fw = Firmware()
+    ref = fw.controller()
+    fw.close()
+    path = tmp_path_factory.mktemp("img") / "coefficients.img"
+    path.write_bytes(image.pack(FixedPointController(ref.sections, ref.shifts,
+                                                     round(ref.gain * 1.1), ref.fmt), 500_000))
+    return path
+
+
+@pytest.fixture
+def silent_pty():
+    """A serial line nobody answers on."""
+    port = PtyPort()
+    yield port.name
+    port.close()
+
+
+class MuteAfterConnect:
+    """Answer the connect sequence (CONNECT, GET_COMM_MODE_INFO, GET_STATUS), then nothing:
+    the board's link dies while a command runs."""
+
+    def __init__(self, handle) -> None:
+        self.handle = handle
+        self.mute = False
+
+    def __call__(self, packet: bytes) -> list[bytes]:
+        if self.mute or not packet:
+            return []
+        responses = self.handle(packet)
+        if packet[0] == Command.GET_STATUS:
+            self.mute = True
+        return responses
+
+
+@pytest.fixture
+def dying_board():
+    """An emulated board on a pty whose link goes silent right after CONNECT."""
+    port = PtyPort()
+    board = serve_serial_board(port)
+    board.slave.handle = MuteAfterConnect(board.slave.handle)
+    yield port.name
+    board.stop()
+    port.close()
+
+
+# -- commands that talk to a board -------------------------------------------------------------
+#: command line (without the link options) and the output it must not leave behind
+LINK_COMMANDS = {
+    "info": (["info"], None),
+    "capture": (["capture", "--out", "{tmp}/c.mcap"], "c.mcap"),
+    "seek": (["seek", "--out", "{tmp}/s.mcap"], "s.mcap"),
+    "adjust": (["adjust", "--out", "{tmp}/adjust.json"], "adjust.json"),
+    "flash-state": (["flash", "--state"], None),
+    "flash": (["flash", "{image}", "--k-c", "1.6"], None),
+}
+
+
+def _argv(name: str, tmp_path: Path, image_file: Path) -> tuple[list[str], Path | None]:
+    argv, out = LINK_COMMANDS[name]
+    argv = [a.format(tmp=tmp_path, image=image_file) for a in argv]
+    return argv, (tmp_path / out if out else None)
+
+
+@pytest.mark.parametrize("name", sorted(LINK_COMMANDS))
+def test_a_board_that_never_answers_is_a_link_error(capsys, tmp_path, image_file, silent_pty,
+                                                    name):
+    argv, out = _argv(name, tmp_path, image_file)
+    code, _, err = run_cli(capsys, *argv, "--serial", silent_pty, *SHORT)
+    assert code == 3
+    assert "does not answer CONNECT" in one_error_line(err)
+    assert out is None or not out.exists()
+
+
+@pytest.mark.parametrize("name", sorted(LINK_COMMANDS))
+def test_a_link_lost_during_a_command_is_one_line_and_exit_3(capsys, tmp_path, image_file,
+                                                             dying_board, name):
+    argv, out = _argv(name, tmp_path, image_file)
+    code, _, err = run_cli(capsys, *argv, "--serial", dying_board, *SHORT)
+    assert code == 3
+    assert "SYNCH" in one_error_line(err)          # XcpLinkLostError: the slave went silent
+    assert out is None or not out.exists()
+
+
+def test_a_run_that_loses_its_board_ends_in_error_with_exit_3(capsys, tmp_path, dying_board):
+    out = tmp_path / "run"
+    code, stdout, _ = run_cli(capsys, "run", "--out", out, "--serial", dying_board, *SHORT)
+    assert code == 3
+    assert stdout.startswith("fineseek run: ERROR (identify: ")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "ERROR"
+
+
+def test_run_against_a_board_that_never_answers_writes_nothing(capsys, tmp_path, silent_pty):
+    out = tmp_path / "run"
+    code, _, err = run_cli(capsys, "run", "--out", out, "--serial", silent_pty, *SHORT)
+    assert code == 3 and "does not answer CONNECT" in one_error_line(err)
+    assert not out.exists()
+
+
+def test_a_serial_device_that_does_not_exist_is_a_link_error(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "info", "--serial", tmp_path / "ttyUSB9", *SHORT)
+    assert code == 3 and "cannot open serial port" in one_error_line(err)
+    code, _, err = run_cli(capsys, "emulate", "--serial", tmp_path / "ttyUSB9")
+    assert code == 3 and "cannot open serial port" in one_error_line(err)
+
+
+# -- values out of range -----------------------------------------------------------------------
+@pytest.mark.parametrize("argv, output, words", [
+    (["capture", "--fast", "--rpm", "-5", "--out", "{tmp}/c.mcap"], "c.mcap",
+     "rpm: -5 rev/min outside [600, 12000]"),
+    (["capture", "--fast", "--decimation", "5000", "--out", "{tmp}/c.mcap"], "c.mcap",
+     "capture_decimation: 5000 outside [1, 1024]"),
+    (["seek", "--fast", "--rpm", "-5", "--out", "{tmp}/s.mcap"], "s.mcap",
+     "rpm: -5 rev/min outside"),
+    (["adjust", "--fast", "--rpm", "-5", "--out", "{tmp}/adjust.json"], "adjust.json",
+     "rpm: -5 rev/min outside"),
+    (["info", "--fast", "--timeout", "-1"], None, "timeout t1 must be positive"),
+    (["run", "--fast", "--timeout", "-1", "--out", "{tmp}/run"], "run",
+     "timeout t1 must be positive"),
+    (["flash", "{image}", "--fast", "--k-c", "-1"], None, "--k-c -1.0: must be positive"),
+    (["estimate", "{image}", "--k-c", "-1", "--out", "{tmp}/d.json"], "d.json",
+     "--k-c must be > 0"),
+    (["simulate", "--seconds", "-1", "--out", "{tmp}/sim.mcap"], "sim.mcap",
+     "--seconds must be > 0"),
+    (["emulate", "--can", "virtual:fineseek-range", "--bitrate", "-5"], None,
+     "bit rate must be positive"),
+    (["a2l", "--can-ids", "0x7F0", "-o", "{tmp}/b.a2l"], "b.a2l", "expected two integers"),
+], ids=lambda v: v[0] if isinstance(v, list) else None)
+def test_a_value_out_of_range_is_a_usage_error(capsys, tmp_path, image_file, argv, output,
+                                               words):
+    argv = [a.format(tmp=tmp_path, image=image_file) for a in argv]
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert words in one_error_line(err)
+    assert output is None or not (tmp_path / output).exists()
+
+
+# -- bad files ---------------------------------------------------------------------------------
+@pytest.fixture
+def bad_files(tmp_path) -> dict[str, Path]:
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text("[disk]\nrpm = 'fast'\n")
+    config = tmp_path / "design.toml"
+    config.write_text("[seek]\npeak_speed = 3\n")
+    img = tmp_path / "bad.img"
+    img.write_bytes(b"FSCI" + bytes(148))
+    mcap = tmp_path / "bad.mcap"
+    mcap.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
+    return {"scenario": scenario, "config": config, "image": img, "mcap": mcap,
+            "dir": tmp_path / "no-such-run"}
+
+
+@pytest.mark.parametrize("argv, output, words", [
+    (["info", "--fast", "--scenario", "{scenario}"], None, "[disk] rpm must be a number"),
+    (["capture", "--fast", "--scenario", "{scenario}", "--out", "{tmp}/c.mcap"], "c.mcap",
+     "[disk] rpm must be a number"),
+    (["seek", "--fast", "--config", "{config}"], None, "peak_speed"),
+    (["adjust", "--fast", "--config", "{config}", "--out", "{tmp}/adjust.json"], "adjust.json",
+     "peak_speed"),
+    (["run", "--fast", "--config", "{config}", "--out", "{tmp}/run"], "run", "peak_speed"),
+    (["flash", "{image}", "--fast"], None, "not a valid coefficient image"),
+    (["estimate", "{mcap}", "--k-c", "1.6", "--out", "{tmp}/d.json"], "d.json", "bad.mcap"),
+    (["design", "--config", "{scenario}", "--out", "{tmp}/design.json"], "design.json",
+     "unknown section [disk]"),
+    (["report", "{dir}"], None, "no such run directory"),
+    (["simulate", "--scenario", "{scenario}", "--out", "{tmp}/sim.mcap"], "sim.mcap",
+     "[disk] rpm must be a number"),
+    (["emulate", "--scenario", "{scenario}", "--serial", "pty"], None,
+     "[disk] rpm must be a number"),
+    (["a2l", "-o", "{tmp}/no/such/dir/b.a2l"], None, "cannot write"),
+], ids=lambda v: v[0] if isinstance(v, list) else None)
+def test_a_bad_file_is_a_usage_error(capsys, tmp_path, bad_files, argv, output, words):
+    argv = [a.format(tmp=tmp_path, **bad_files) for a in argv]
+    code, _, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert words in one_error_line(err)
+    assert output is None or not (tmp_path / output).exists()
+
+
+# -- the same table inside a run ---------------------------------------------------------------
+@pytest.mark.parametrize("exc, outcome, code", [
+    (image.ImageError("bad magic b'JUNK': not a coefficient image"), "ERROR", 2),
+    (XcpLinkLostError("the slave does not answer SYNCH"), "ERROR", 3),
+    (CheckFailed("seek out of tolerance"), "FAIL", 1),
+])
+def test_a_run_step_error_gets_the_cli_exit_code(tmp_path, exc, outcome, code):
+    """A bad image inside a run is a data error (2), not a link failure (3)."""
+    def boom(ctx):
+        raise exc
+
+    result = Session([Step("flash", boom)], out_dir=tmp_path / "run", scenario="default",
+                     software_version="0.1.0").run()
+    assert (result.outcome.value, result.exit_code) == (outcome, code)
+    assert result.error == f"flash: {exc}"
