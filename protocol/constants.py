@@ -151,16 +151,6 @@ class CommModeOptional(IntFlag):
     SLAVE_BLOCK_MODE = 0x40
 
 
-class SessionStatus(IntFlag):
-    """SESSION_STATUS bits of GET_STATUS."""
-
-    STORE_CAL_REQ = 0x01
-    STORE_DAQ_REQ = 0x04
-    CLEAR_DAQ_REQ = 0x08
-    DAQ_RUNNING = 0x40
-    RESUME = 0x80
-
-
 class CalPageMode(IntFlag):
     """Mode bits of SET_CAL_PAGE / GET_CAL_PAGE."""
 

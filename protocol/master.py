@@ -54,6 +54,25 @@ from protocol.errors import (
 )
 from protocol.master_core import Chunk, MasterCore, Step
 from protocol.packets import (
+    CHECKSUM_LIMIT_ERROR,
+    CONNECT,
+    COPY_CAL_PAGE,
+    DISCONNECT,
+    GET_CAL_PAGE,
+    GET_COMM_MODE_INFO,
+    GET_ID,
+    GET_SEED,
+    GET_STATUS,
+    PROGRAM,
+    PROGRAM_CLEAR,
+    PROGRAM_RESET,
+    PROGRAM_START,
+    SET_CAL_PAGE,
+    SET_MTA,
+    SYNCH,
+    SYNCH_ANSWER,
+    UPLOAD,
+    USER_CMD,
     CommModeInfo,
     ConnectInfo,
     PgmInfo,
@@ -67,9 +86,6 @@ from protocol.packets import (
     decode_seed,
     decode_status,
     decode_unlock,
-    encode,
-    encode_program_clear,
-    encode_set_mta,
     is_async,
     response_payload,
 )
@@ -227,13 +243,13 @@ class Master:
         dropped = self.transport.flush()
         for _ in range(self.SYNCH_ATTEMPTS):
             log.debug("-> SYNCH (recovery, %d stale packets dropped)", dropped)
-            self.transport.send(encode(Command.SYNCH))
+            self.transport.send(SYNCH.request.pack())
             deadline = time.monotonic() + self.timeouts.t1
             while (remaining := deadline - time.monotonic()) > 0:
                 packet = self.transport.receive(remaining)
                 if packet is None:
                     break
-                if packet[:2] == bytes([PID_ERROR, ErrorCode.ERR_CMD_SYNCH]):
+                if packet[:2] == SYNCH_ANSWER:
                     return
                 dropped += 1
         raise XcpLinkLostError("the slave does not answer SYNCH: link lost or slave disconnected")
@@ -347,12 +363,12 @@ class Master:
             self._drain()
             try:
                 info = self._command(
-                    encode(Command.CONNECT, mode), "t1", True, self._decode_connect
+                    CONNECT.request.pack(mode=mode), "t1", True, self._decode_connect
                 )
                 self.core.on_connect(info)
                 if info.optional_info:
                     self.core.comm_mode = self._command(
-                        encode(Command.GET_COMM_MODE_INFO),
+                        GET_COMM_MODE_INFO.request.pack(),
                         idempotent=True,
                         decode=decode_comm_mode_info,
                     )
@@ -380,7 +396,7 @@ class Master:
         if not self.core.connected:
             return
         try:
-            self._command(encode(Command.DISCONNECT))
+            self._command(DISCONNECT.request.pack())
         except XcpTimeoutError:
             log.warning("no answer to DISCONNECT; taking the session as ended")
         finally:
@@ -455,7 +471,8 @@ class Master:
     def get_status(self) -> SessionState:
         """GET_STATUS; also refreshes :attr:`protection`."""
         self._require_connected()
-        state = self._command(encode(Command.GET_STATUS), idempotent=True, decode=decode_status)
+        state = self._command(GET_STATUS.request.pack(), idempotent=True,
+                              decode=decode_status)
         self.protection = state.protection
         return state
 
@@ -470,14 +487,14 @@ class Master:
         attempt = 0
         while True:
             try:
-                info = decode_get_id(self._command(encode(Command.GET_ID, id_type)))
+                info = decode_get_id(self._command(GET_ID.request.pack(id_type=id_type)))
                 if info.in_response or info.length == 0:
                     return info.data
                 data = bytearray()
                 block = self.core.upload_block_size()
                 while len(data) < info.length:
                     n = min(block, info.length - len(data))
-                    chunk = Chunk(0, n, (Step(Command.UPLOAD, (encode(Command.UPLOAD, n),),
+                    chunk = Chunk(0, n, (Step(Command.UPLOAD, (UPLOAD.request.pack(n=n),),
                                               -(-n // (self.core.max_cto - 1))),))
                     data += self.core.upload_data(chunk, self._exchange(chunk.steps, False))
                 return bytes(data)
@@ -490,8 +507,8 @@ class Master:
     def user_cmd(self, sub_command: int, payload: bytes = b"") -> bytes:
         """USER_CMD ``sub_command`` with ``payload``; returns the response after the PID."""
         self._require_connected()
-        packet = encode(Command.USER_CMD, sub_command, data=payload)
-        return response_payload(self._command(packet), Command.USER_CMD)
+        packet = USER_CMD.request.pack(sub_command=sub_command, data=payload)
+        return self._command(packet, decode=lambda r: USER_CMD.response.unpack(r).data)
 
     # -- memory ----------------------------------------------------------------------------
     def _run_chunks(
@@ -657,8 +674,9 @@ class Master:
                     chunk.steps, True, decode=lambda r: decode_checksum(r[0])
                 )
             except XcpResponseError as exc:
-                if exc.code == ErrorCode.ERR_OUT_OF_RANGE and len(exc.payload) >= 6:
-                    limit = int.from_bytes(exc.payload[2:6], "little")
+                if (exc.code == ErrorCode.ERR_OUT_OF_RANGE
+                        and len(exc.packet) >= CHECKSUM_LIMIT_ERROR.size):
+                    limit = CHECKSUM_LIMIT_ERROR.unpack(exc.packet).max_block
                     if 0 < limit < length:
                         self.checksum_block = limit
                         continue
@@ -700,14 +718,15 @@ class Master:
         self._require_connected()
         resource = Resource(resource)
         remaining, seed = decode_seed(
-            self._command(encode(Command.GET_SEED, 0, int(resource)))
+            self._command(GET_SEED.request.pack(mode=0, resource=resource))
         )
         if remaining == 0:
             log.info("%s is not protected", resource.name)
             return self.protection
         seed_bytes = bytearray(seed[:remaining])
         while len(seed_bytes) < remaining:
-            left, part = decode_seed(self._command(encode(Command.GET_SEED, 1, int(resource))))
+            left, part = decode_seed(
+                self._command(GET_SEED.request.pack(mode=1, resource=resource)))
             if left != remaining - len(seed_bytes) or not part:
                 raise XcpPacketError("GET_SEED continuation out of sequence")
             seed_bytes += part[:left]
@@ -739,14 +758,15 @@ class Master:
     def set_cal_page(self, mode: int, segment: int, page: int) -> None:
         """SET_CAL_PAGE: select ``page`` of ``segment`` for ``mode`` (CalPageMode bits)."""
         self._require_connected()
-        self._command(encode(Command.SET_CAL_PAGE, int(mode), segment, page), idempotent=True)
+        packet = SET_CAL_PAGE.request.pack(mode=mode, segment=segment, page=page)
+        self._command(packet, idempotent=True)
 
     def get_cal_page(self, mode: int, segment: int) -> int:
         """GET_CAL_PAGE: the page of ``segment`` active for ``mode`` (ECU or XCP)."""
         self._require_connected()
         if CalPageMode(mode) not in (CalPageMode.ECU, CalPageMode.XCP):
             raise XcpArgumentError("GET_CAL_PAGE mode must be ECU or XCP access")
-        packet = encode(Command.GET_CAL_PAGE, int(mode), segment)
+        packet = GET_CAL_PAGE.request.pack(mode=mode, segment=segment)
         return self._command(packet, idempotent=True, decode=decode_cal_page)
 
     def copy_cal_page(
@@ -754,16 +774,16 @@ class Master:
     ) -> None:
         """COPY_CAL_PAGE from (segment, page) to (segment, page)."""
         self._require_connected()
-        packet = encode(
-            Command.COPY_CAL_PAGE, source_segment, source_page, dest_segment, dest_page
-        )
+        packet = COPY_CAL_PAGE.request.pack(
+            source_segment=source_segment, source_page=source_page, dest_segment=dest_segment,
+            dest_page=dest_page)
         self._command(packet, idempotent=True)
 
     # -- programming -----------------------------------------------------------------------
     def program_start(self) -> PgmInfo:
         """PROGRAM_START (t3); needs PGM unlocked."""
         self._require_connected()
-        info = decode_program_start(self._command(encode(Command.PROGRAM_START), "t3"))
+        info = decode_program_start(self._command(PROGRAM_START.request.pack(), "t3"))
         self.core.pgm = info
         return info
 
@@ -773,8 +793,8 @@ class Master:
         if self.core.pgm is None:
             raise XcpError("programming not started: call program_start() first")
         steps = (
-            Step(Command.SET_MTA, (encode_set_mta(address),), 1),
-            Step(Command.PROGRAM_CLEAR, (encode_program_clear(length),), 1, "t4"),
+            Step(Command.SET_MTA, (SET_MTA.request.pack(address=address),), 1),
+            Step(Command.PROGRAM_CLEAR, (PROGRAM_CLEAR.request.pack(length=length),), 1, "t4"),
         )
         self._exchange(steps, idempotent=False)
 
@@ -790,7 +810,7 @@ class Master:
         data = bytes(data)
         chunks = self.core.program_chunks(address, data)
         self._run_chunks(chunks, False, progress, len(data), False)
-        self._command(encode(Command.PROGRAM, 0), "t5")
+        self._command(PROGRAM.request.pack(n=0), "t5")  # end of the memory segment
         if verify:
             self._verify(address, data)
 
@@ -798,7 +818,7 @@ class Master:
         """PROGRAM_RESET (t7): the slave reboots and the session ends (answer optional)."""
         self._require_connected()
         try:
-            self._send_step(Step(Command.PROGRAM_RESET, (encode(Command.PROGRAM_RESET),), 1,
+            self._send_step(Step(Command.PROGRAM_RESET, (PROGRAM_RESET.request.pack(),), 1,
                                  "t7"))
         except XcpTimeoutError:
             log.info("no answer to PROGRAM_RESET (optional in the standard)")

@@ -20,14 +20,18 @@ from dataclasses import dataclass
 from protocol.constants import Command
 from protocol.errors import XcpArgumentError, XcpError, XcpPacketError
 from protocol.packets import (
+    BUILD_CHECKSUM,
+    DOWNLOAD,
+    DOWNLOAD_MAX,
+    LAYOUTS,
+    SET_MTA,
+    SHORT_DOWNLOAD,
+    SHORT_UPLOAD,
+    UNLOCK,
+    UPLOAD,
     CommModeInfo,
     ConnectInfo,
     PgmInfo,
-    encode,
-    encode_build_checksum,
-    encode_set_mta,
-    encode_short_download,
-    encode_short_upload,
     response_payload,
 )
 
@@ -132,18 +136,19 @@ class MasterCore:
         self._check_range(address, n)
         room = self.max_cto - 1
         if n <= room:
-            step = Step(Command.SHORT_UPLOAD, (encode_short_upload(address, n),), 1)
-            return [Chunk(address, n, (step,))] if n else []
+            packet = SHORT_UPLOAD.request.pack(n=n, address=address)
+            return [Chunk(address, n, (Step(Command.SHORT_UPLOAD, (packet,), 1),))] if n else []
         block = self.upload_block_size()
-        chunks = []
-        for start in range(0, n, block):
-            length = min(block, n - start)
-            steps = (
-                Step(Command.SET_MTA, (encode_set_mta(address + start),), 1),
-                Step(Command.UPLOAD, (encode(Command.UPLOAD, length),), -(-length // room)),
-            )
-            chunks.append(Chunk(address + start, length, steps))
-        return chunks
+        return [self._upload_block(address + start, min(block, n - start))
+                for start in range(0, n, block)]
+
+    def _upload_block(self, address: int, length: int) -> Chunk:
+        room = self.max_cto - 1
+        steps = (
+            Step(Command.SET_MTA, (SET_MTA.request.pack(address=address),), 1),
+            Step(Command.UPLOAD, (UPLOAD.request.pack(n=length),), -(-length // room)),
+        )
+        return Chunk(address, length, steps)
 
     def split_upload(self, chunk: Chunk) -> list[Chunk]:
         """Split an UPLOAD block into two smaller ones (whole packets each), or return ``[]``
@@ -152,16 +157,9 @@ class MasterCore:
         room = self.max_cto - 1
         if chunk.steps[-1].command != Command.UPLOAD or chunk.length <= room:
             return []
-        packets = -(-chunk.length // room)
-        first = (packets // 2) * room
-        out = []
-        for start, length in ((0, first), (first, chunk.length - first)):
-            steps = (
-                Step(Command.SET_MTA, (encode_set_mta(chunk.address + start),), 1),
-                Step(Command.UPLOAD, (encode(Command.UPLOAD, length),), -(-length // room)),
-            )
-            out.append(Chunk(chunk.address + start, length, steps))
-        return out
+        first = (-(-chunk.length // room) // 2) * room
+        return [self._upload_block(chunk.address, first),
+                self._upload_block(chunk.address + first, chunk.length - first)]
 
     def upload_data(self, chunk: Chunk, responses: list[bytes]) -> bytes:
         """Return the chunk's bytes from the responses to its last step (padding removed)."""
@@ -186,15 +184,17 @@ class MasterCore:
             block = _multiple_below(min(255, max(1, max_bs) * room), room)
         else:
             block = room
+        head, tail = LAYOUTS[first].request, LAYOUTS[nxt].request
         chunks = []
         for start in range(0, len(data), block):
             part = bytes(data[start : start + block])
-            packets = [encode(first, len(part), data=part[:room])]
+            frames = [head.pack(n=len(part), data=part[:room])]
             for offset in range(room, len(part), room):
-                packets.append(encode(nxt, len(part) - offset, data=part[offset : offset + room]))
+                frames.append(tail.pack(remaining=len(part) - offset,
+                                        data=part[offset : offset + room]))
             steps = (
-                Step(Command.SET_MTA, (encode_set_mta(address + start),), 1),
-                Step(first, tuple(packets), 1, timeout),
+                Step(Command.SET_MTA, (SET_MTA.request.pack(address=address + start),), 1),
+                Step(first, tuple(frames), 1, timeout),
             )
             chunks.append(Chunk(address + start, len(part), steps))
         return chunks
@@ -209,8 +209,8 @@ class MasterCore:
         self._check_range(address, len(data))
         cto = self.max_cto
         if 0 < len(data) <= cto - 8:
-            step = Step(Command.SHORT_DOWNLOAD, (encode_short_download(address, data),), 1, "t1")
-            return [Chunk(address, len(data), (step,))]
+            packet = SHORT_DOWNLOAD.request.pack(n=len(data), address=address, data=data)
+            return [Chunk(address, len(data), (Step(Command.SHORT_DOWNLOAD, (packet,), 1),))]
         if self.master_block[0]:
             return self._write_chunks(
                 address, data, Command.DOWNLOAD, Command.DOWNLOAD_NEXT, "t1"
@@ -218,17 +218,17 @@ class MasterCore:
         chunks = []
         block = _multiple_below(255, cto - 1)
         for begin in range(0, len(data), block):
-            steps = [Step(Command.SET_MTA, (encode_set_mta(address + begin),), 1)]
+            steps = [Step(Command.SET_MTA, (SET_MTA.request.pack(address=address + begin),), 1)]
             end = min(begin + block, len(data))
             start = begin
             while start < end:
                 if end - start >= cto - 1:
                     part = bytes(data[start : start + cto - 1])
-                    packet = encode(Command.DOWNLOAD_MAX, data=part)
+                    packet = DOWNLOAD_MAX.request.pack(data=part)
                     steps.append(Step(Command.DOWNLOAD_MAX, (packet,), 1))
                 else:
                     part = bytes(data[start : min(end, start + cto - 2)])
-                    packet = encode(Command.DOWNLOAD, len(part), data=part)
+                    packet = DOWNLOAD.request.pack(n=len(part), data=part)
                     steps.append(Step(Command.DOWNLOAD, (packet,), 1))
                 start += len(part)
             chunks.append(Chunk(address + begin, end - begin, tuple(steps)))
@@ -247,8 +247,9 @@ class MasterCore:
         for start in range(0, n, max_block):
             length = min(max_block, n - start)
             steps = (
-                Step(Command.SET_MTA, (encode_set_mta(address + start),), 1),
-                Step(Command.BUILD_CHECKSUM, (encode_build_checksum(length),), 1, "t2"),
+                Step(Command.SET_MTA, (SET_MTA.request.pack(address=address + start),), 1),
+                Step(Command.BUILD_CHECKSUM, (BUILD_CHECKSUM.request.pack(block_size=length),),
+                     1, "t2"),
             )
             chunks.append(Chunk(address + start, length, steps))
         return chunks
@@ -259,6 +260,6 @@ class MasterCore:
             raise XcpArgumentError(f"key of {len(key)} bytes; XCP keys are 1..255 bytes")
         room = self.max_cto - 2
         return [
-            encode(Command.UNLOCK, len(key) - start, data=key[start : start + room])
+            UNLOCK.request.pack(length=len(key) - start, data=key[start : start + room])
             for start in range(0, len(key), room)
         ]

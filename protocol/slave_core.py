@@ -20,14 +20,12 @@ ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE) is the backend's business.
 from __future__ import annotations
 
 import logging
-import struct
 import zlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
+from typing import Any
 
 from protocol.constants import (
-    PID_ERROR,
-    PID_RESPONSE,
     PROTOCOL_LAYER_VERSION,
     TRANSPORT_LAYER_VERSION,
     CalPageMode,
@@ -40,7 +38,36 @@ from protocol.constants import (
     command_name,
     error_name,
 )
-from protocol.errors import XcpArgumentError, XcpSlaveError
+from protocol.errors import XcpArgumentError, XcpPacketError, XcpSlaveError
+from protocol.packets import (
+    BUILD_CHECKSUM,
+    CHECKSUM_LIMIT_ERROR,
+    CONNECT,
+    COPY_CAL_PAGE,
+    DISCONNECT,
+    DOWNLOAD_MAX,
+    ERROR,
+    GET_CAL_PAGE,
+    GET_COMM_MODE_INFO,
+    GET_ID,
+    GET_SEED,
+    GET_STATUS,
+    LAYOUTS,
+    PROGRAM,
+    PROGRAM_CLEAR,
+    PROGRAM_RESET,
+    PROGRAM_START,
+    SEQUENCE_ERROR,
+    SET_CAL_PAGE,
+    SET_MTA,
+    SHORT_DOWNLOAD,
+    SHORT_UPLOAD,
+    SYNCH_ANSWER,
+    UNLOCK,
+    UPLOAD,
+    USER_CMD,
+    CommandLayout,
+)
 
 __all__ = ["SlaveBackend", "SlaveConfig", "XcpSlave"]
 
@@ -186,14 +213,31 @@ class SlaveConfig:
         if Resource(self.protected) & ~_SUPPORTED_RESOURCES:
             raise XcpArgumentError("only CAL_PAG and PGM can be protected (DAQ/STIM not supported)")
 
+    def comm_mode(self, pgm: bool = False) -> CommModeOptional:
+        """COMM_MODE_OPTIONAL of GET_COMM_MODE_INFO, or COMM_MODE_PGM of PROGRAM_START."""
+        bits = CommModeOptional(0)
+        if self.master_block_mode:
+            bits |= CommModeOptional.MASTER_BLOCK_MODE
+        if pgm and self.slave_block_mode:
+            bits |= CommModeOptional.SLAVE_BLOCK_MODE
+        if not pgm and self.queue_size:
+            bits |= CommModeOptional.INTERLEAVED_MODE
+        return bits
+
+    @property
+    def reported_max_bs(self) -> int:
+        """MAX_BS as reported: 0 without master block mode."""
+        return self.max_bs if self.master_block_mode else 0
+
 
 class _Reply(Exception):
-    """Internal: abort a command with an error packet."""
+    """Internal: abort a command with an error packet (``ERR_*`` alone unless ``packet``
+    gives one of the error layouts that carry data)."""
 
-    def __init__(self, code: int, message: str, payload: bytes = b"") -> None:
+    def __init__(self, code: int, message: str, packet: bytes | None = None) -> None:
         super().__init__(message)
         self.code = code
-        self.payload = payload
+        self.packet = ERROR.pack(code=code) if packet is None else packet
 
 
 @dataclass
@@ -349,18 +393,26 @@ class XcpSlave:
             responses = handler(packet)
         except _Reply as reply:
             log.debug("%s -> %s (%s)", command_name(code), error_name(reply.code), reply)
-            return [bytes([PID_ERROR, reply.code]) + reply.payload]
+            return [reply.packet]
         except XcpSlaveError as exc:
             code_out = exc.code if exc.code is not None else ErrorCode.ERR_GENERIC
             log.debug("%s -> %s (%s)", command_name(code), error_name(code_out), exc)
-            return [bytes([PID_ERROR, code_out & 0xFF])]
+            return [ERROR.pack(code=code_out & 0xFF)]
         except Exception:  # a firmware bug must not kill the command processor
             log.exception("backend failed while handling %s", command_name(code))
             self._block = None
-            return [bytes([PID_ERROR, ErrorCode.ERR_GENERIC])]
+            return [ERROR.pack(code=ErrorCode.ERR_GENERIC)]
         return responses
 
     # -- helpers ---------------------------------------------------------------------------
+    @staticmethod
+    def _args(layout: CommandLayout, packet: bytes) -> Any:
+        """The fields of a command packet (ERR_CMD_SYNTAX when it is too short)."""
+        try:
+            return layout.request.unpack(packet)
+        except XcpPacketError as exc:
+            raise _Reply(ErrorCode.ERR_CMD_SYNTAX, str(exc)) from None
+
     @staticmethod
     def _need(packet: bytes, n: int) -> None:
         if len(packet) < n:
@@ -368,10 +420,6 @@ class XcpSlave:
                 ErrorCode.ERR_CMD_SYNTAX,
                 f"{command_name(packet[0])} needs {n} bytes, got {len(packet)}",
             )
-
-    @staticmethod
-    def _ok(payload: bytes = b"") -> list[bytes]:
-        return [bytes([PID_RESPONSE]) + payload]
 
     def _check_block_sequence(self, command: Command) -> None:
         block = self._block
@@ -387,7 +435,7 @@ class XcpSlave:
             raise _Reply(
                 ErrorCode.ERR_SEQUENCE,
                 f"{command.name} while a {block.next_command.name} block was open",
-                bytes([block.remaining & 0xFF]),
+                SEQUENCE_ERROR.pack(code=ErrorCode.ERR_SEQUENCE, remaining=block.remaining & 0xFF),
             )
 
     def _lock_all(self) -> None:
@@ -426,9 +474,9 @@ class XcpSlave:
 
     # -- standard commands -----------------------------------------------------------------
     def _connect(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
-        if packet[1] not in (0, 1):
-            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"CONNECT mode {packet[1]} unknown")
+        mode = self._args(CONNECT, packet).mode
+        if mode not in (0, 1):
+            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"CONNECT mode {mode} unknown")
         self._end_session()
         self.connected = True
         self._mta = 0
@@ -437,90 +485,72 @@ class XcpSlave:
         basic = CommModeBasic.OPTIONAL  # Intel byte order, granularity BYTE
         if cfg.slave_block_mode:
             basic |= CommModeBasic.SLAVE_BLOCK_MODE
-        payload = struct.pack(
-            "<BBBHBB",
-            int(_SUPPORTED_RESOURCES),
-            int(basic),
-            cfg.max_cto,
-            cfg.max_dto,
-            PROTOCOL_LAYER_VERSION,
-            TRANSPORT_LAYER_VERSION,
-        )
-        return self._ok(payload)
+        return [CONNECT.response.pack(
+            resource=_SUPPORTED_RESOURCES, comm_mode_basic=basic, max_cto=cfg.max_cto,
+            max_dto=cfg.max_dto, protocol_layer_version=PROTOCOL_LAYER_VERSION,
+            transport_layer_version=TRANSPORT_LAYER_VERSION)]
 
     def _disconnect(self, packet: bytes) -> list[bytes]:
         self._end_session()
-        return self._ok()
+        return [DISCONNECT.response.pack()]
 
     def _get_status(self, packet: bytes) -> list[bytes]:
-        return self._ok(struct.pack("<BBBH", 0, int(self.protection), 0, 0))
+        return [GET_STATUS.response.pack(session_status=0, protection=self.protection,
+                                         state_number=0, session_configuration_id=0)]
 
     def _synch(self, packet: bytes) -> list[bytes]:
         self._block = None
-        return [bytes([PID_ERROR, ErrorCode.ERR_CMD_SYNCH])]
+        return [SYNCH_ANSWER]
 
     def _get_comm_mode_info(self, packet: bytes) -> list[bytes]:
         cfg = self.config
-        optional = CommModeOptional(0)
-        if cfg.master_block_mode:
-            optional |= CommModeOptional.MASTER_BLOCK_MODE
-        if cfg.queue_size:
-            optional |= CommModeOptional.INTERLEAVED_MODE
-        payload = struct.pack(
-            "<BBBBBBB",
-            0,
-            int(optional),
-            0,
-            cfg.max_bs if cfg.master_block_mode else 0,
-            cfg.min_st_100us,
-            cfg.queue_size,
-            cfg.driver_version,
-        )
-        return self._ok(payload)
+        return [GET_COMM_MODE_INFO.response.pack(
+            comm_mode_optional=cfg.comm_mode(), max_bs=cfg.reported_max_bs,
+            min_st_100us=cfg.min_st_100us, queue_size=cfg.queue_size,
+            driver_version=cfg.driver_version)]
 
     def _get_id(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
-        ident = self.backend.identification(packet[1]) or b""
+        id_type = self._args(GET_ID, packet).id_type
+        ident = bytes(self.backend.identification(id_type) or b"")
         if len(ident) <= self.config.max_cto - 8:
             # Mode bit 0 set: the identification follows in this response.
-            return self._ok(struct.pack("<BHI", 1, 0, len(ident)) + ident)
-        self._id_buffer = bytes(ident)  # mode 0: the master UPLOADs it from the MTA
-        return self._ok(struct.pack("<BHI", 0, 0, len(ident)))
+            return [GET_ID.response.pack(mode=1, length=len(ident), data=ident)]
+        self._id_buffer = ident  # mode 0: the master UPLOADs it from the MTA
+        return [GET_ID.response.pack(mode=0, length=len(ident))]
 
     def _get_seed(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 3)
-        mode, resource_bits = packet[1], packet[2]
+        args = self._args(GET_SEED, packet)
         room = self.config.max_cto - 2
-        if mode == 0:
+        if args.mode == 0:
             try:
-                resource = Resource(resource_bits)
+                resource = Resource(args.resource)
             except ValueError:
                 resource = None
             if resource is None or resource not in (Resource.CAL_PAG, Resource.PGM):
                 raise _Reply(
-                    ErrorCode.ERR_OUT_OF_RANGE, f"GET_SEED resource 0x{resource_bits:02X}"
+                    ErrorCode.ERR_OUT_OF_RANGE, f"GET_SEED resource 0x{args.resource:02X}"
                 )
             self._key = None
             if not self.protection & resource:
                 self._seed = None
-                return self._ok(bytes([0]))  # length 0: the resource is unprotected
+                return [GET_SEED.response.pack(length=0)]  # the resource is unprotected
             seed = bytes(self.backend.get_seed(resource))
             if not 1 <= len(seed) <= 255:
                 raise _Reply(ErrorCode.ERR_GENERIC, f"seed of {len(seed)} bytes")
             self._seed_resource = resource
             self._seed = (resource, seed[room:])
-            return self._ok(bytes([len(seed)]) + seed[:room])
-        if mode == 1:
+            return [GET_SEED.response.pack(length=len(seed), data=seed[:room])]
+        if args.mode == 1:
             if self._seed is None or not self._seed[1]:
                 raise _Reply(ErrorCode.ERR_SEQUENCE, "GET_SEED mode 1 without pending seed")
             resource, rest = self._seed
             self._seed = (resource, rest[room:])
-            return self._ok(bytes([len(rest)]) + rest[:room])
-        raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"GET_SEED mode {mode}")
+            return [GET_SEED.response.pack(length=len(rest), data=rest[:room])]
+        raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"GET_SEED mode {args.mode}")
 
     def _unlock(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
-        length = packet[1]
+        args = self._args(UNLOCK, packet)
+        length = args.length
         room = self.config.max_cto - 2
         if self._key is None:
             if self._seed_resource is None or length == 0:
@@ -531,79 +561,77 @@ class XcpSlave:
             self._key = None
             self._seed_resource = None
             raise _Reply(ErrorCode.ERR_SEQUENCE, "UNLOCK remaining length out of sequence")
-        part = packet[2 : 2 + min(length, room)]
+        part = args.data[: min(length, room)]
         if len(part) < min(length, room):
             self._key = None
             raise _Reply(ErrorCode.ERR_CMD_SYNTAX, "UNLOCK packet shorter than its length")
         received += part
         if len(received) < total:
-            return self._ok(bytes([int(self.protection)]))
+            return [UNLOCK.response.pack(protection=self.protection)]
         self._key = None
         self._seed = None
         self._seed_resource = None
         if self.backend.unlock(resource, bytes(received)):
             self.protection &= ~resource
             log.info("%s unlocked", resource.name)
-            return self._ok(bytes([int(self.protection)]))
+            return [UNLOCK.response.pack(protection=self.protection)]
         log.warning("wrong key for %s: disconnecting", resource.name)
         self._end_session()
-        return [bytes([PID_ERROR, ErrorCode.ERR_ACCESS_LOCKED])]
+        return [ERROR.pack(code=ErrorCode.ERR_ACCESS_LOCKED)]
 
     def _set_mta(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 8)
-        _, _, extension, address = struct.unpack_from("<BHBI", packet)
-        self._set_address(extension, address)
-        return self._ok()
+        args = self._args(SET_MTA, packet)
+        self._set_address(args.extension, args.address)
+        return [SET_MTA.response.pack()]
 
     def _upload(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
-        n = packet[1]
+        n = self._args(UPLOAD, packet).n
         room = self.config.max_cto - 1
         if n == 0:
             raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, "UPLOAD of 0 bytes")
         if n > room and not self.config.slave_block_mode:
             raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"UPLOAD of {n} > {room} bytes")
         data = self._read(n)
-        return [bytes([PID_RESPONSE]) + data[i : i + room] for i in range(0, n, room)]
+        return [UPLOAD.response.pack(data=data[i : i + room]) for i in range(0, n, room)]
 
     def _short_upload(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 8)
-        n, _, extension, address = struct.unpack_from("<BBBI", packet, 1)
-        if not 1 <= n <= self.config.max_cto - 1:
-            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"SHORT_UPLOAD of {n} bytes")
-        self._set_address(extension, address)
-        return self._ok(self._read(n))
+        args = self._args(SHORT_UPLOAD, packet)
+        if not 1 <= args.n <= self.config.max_cto - 1:
+            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"SHORT_UPLOAD of {args.n} bytes")
+        self._set_address(args.extension, args.address)
+        return [SHORT_UPLOAD.response.pack(data=self._read(args.n))]
 
     def _build_checksum(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 8)
-        (size,) = struct.unpack_from("<I", packet, 4)
+        size = self._args(BUILD_CHECKSUM, packet).block_size
         limit = self.config.max_checksum_block
         if size == 0 or size > limit:
             raise _Reply(
                 ErrorCode.ERR_OUT_OF_RANGE,
                 f"checksum block of {size} bytes (max {limit})",
-                struct.pack("<BBI", 0, 0, limit),
+                CHECKSUM_LIMIT_ERROR.pack(code=ErrorCode.ERR_OUT_OF_RANGE, max_block=limit),
             )
         crc = 0
         chunk = 4096
         for start in range(0, size, chunk):
             crc = zlib.crc32(self._read(min(chunk, size - start)), crc)
-        return self._ok(struct.pack("<BHI", ChecksumType.XCP_CRC_32, 0, crc))
+        return [BUILD_CHECKSUM.response.pack(checksum_type=ChecksumType.XCP_CRC_32,
+                                             checksum=crc)]
 
     def _user_cmd(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
-        return self._ok(bytes(self.backend.user_cmd(packet[1], packet[2:])))
+        args = self._args(USER_CMD, packet)
+        return [USER_CMD.response.pack(
+            data=bytes(self.backend.user_cmd(args.sub_command, args.data)))]
 
     # -- calibration -----------------------------------------------------------------------
     def _begin_block(
         self, packet: bytes, first: Command, next_command: Command, block_mode: bool
     ) -> list[bytes]:
-        self._need(packet, 2)
-        n = packet[1]
+        args = self._args(LAYOUTS[first], packet)
+        n = args.n
         room = self.config.max_cto - 2
         if n <= room:
             self._need(packet, 2 + n)
-            return self._finish_block(first, self._mta, bytes(packet[2 : 2 + n]))
+            return self._finish_block(first, self._mta, args.data[:n])
         if not block_mode:
             raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"{first.name} of {n} > {room} bytes")
         packets = 1 + -(-(n - room) // room)
@@ -613,26 +641,27 @@ class XcpSlave:
                 f"{first.name} block of {packets} packets > MAX_BS {self.config.max_bs}",
             )
         self._need(packet, 2 + room)
-        self._block = _BlockTransfer(next_command, self._mta, n - room, bytearray(packet[2:]))
-        del self._block.data[room:]
+        self._block = _BlockTransfer(next_command, self._mta, n - room,
+                                     bytearray(args.data[:room]))
         return []
 
     def _continue_block(self, packet: bytes) -> list[bytes]:
         block = self._block
         assert block is not None  # guaranteed by _check_block_sequence
-        self._need(packet, 2)
-        if packet[1] != block.remaining:
+        args = self._args(LAYOUTS[block.next_command], packet)
+        if args.remaining != block.remaining:
             self._block = None
             raise _Reply(
                 ErrorCode.ERR_SEQUENCE,
-                f"{block.next_command.name} announced {packet[1]}, expected {block.remaining}",
-                bytes([block.remaining]),
+                f"{block.next_command.name} announced {args.remaining}, expected "
+                f"{block.remaining}",
+                SEQUENCE_ERROR.pack(code=ErrorCode.ERR_SEQUENCE, remaining=block.remaining),
             )
         take = min(block.remaining, self.config.max_cto - 2)
-        if len(packet) < 2 + take:
+        if len(args.data) < take:
             self._block = None
             raise _Reply(ErrorCode.ERR_CMD_SYNTAX, f"{block.next_command.name} too short")
-        block.data += packet[2 : 2 + take]
+        block.data += args.data[:take]
         block.remaining -= take
         if block.remaining:
             return []
@@ -650,7 +679,7 @@ class XcpSlave:
         else:
             self.backend.write(address, data)
         self._mta = (address + len(data)) & 0xFFFFFFFF
-        return self._ok()
+        return [LAYOUTS[first].response.pack()]
 
     def _download(self, packet: bytes) -> list[bytes]:
         return self._begin_block(
@@ -663,75 +692,63 @@ class XcpSlave:
     def _download_max(self, packet: bytes) -> list[bytes]:
         n = self.config.max_cto - 1
         self._need(packet, 1 + n)
-        return self._finish_block(Command.DOWNLOAD, self._mta, bytes(packet[1 : 1 + n]))
+        data = self._args(DOWNLOAD_MAX, packet).data[:n]
+        return self._finish_block(Command.DOWNLOAD_MAX, self._mta, data)
 
     def _short_download(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 8)
-        n, _, extension, address = struct.unpack_from("<BBBI", packet, 1)
-        if not 1 <= n <= self.config.max_cto - 8:
-            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"SHORT_DOWNLOAD of {n} bytes")
-        self._need(packet, 8 + n)
-        self._set_address(extension, address)
-        return self._finish_block(Command.DOWNLOAD, address, bytes(packet[8 : 8 + n]))
+        args = self._args(SHORT_DOWNLOAD, packet)
+        if not 1 <= args.n <= self.config.max_cto - 8:
+            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, f"SHORT_DOWNLOAD of {args.n} bytes")
+        self._need(packet, SHORT_DOWNLOAD.request.size + args.n)
+        self._set_address(args.extension, args.address)
+        return self._finish_block(Command.SHORT_DOWNLOAD, args.address, args.data[: args.n])
 
     def _set_cal_page(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 4)
-        self.backend.set_cal_page(CalPageMode(packet[1]), packet[2], packet[3])
-        return self._ok()
+        args = self._args(SET_CAL_PAGE, packet)
+        self.backend.set_cal_page(CalPageMode(args.mode), args.segment, args.page)
+        return [SET_CAL_PAGE.response.pack()]
 
     def _get_cal_page(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 3)
-        mode = CalPageMode(packet[1])
+        args = self._args(GET_CAL_PAGE, packet)
+        mode = CalPageMode(args.mode)
         if mode not in (CalPageMode.ECU, CalPageMode.XCP):
-            raise _Reply(ErrorCode.ERR_MODE_NOT_VALID, f"GET_CAL_PAGE mode 0x{packet[1]:02X}")
-        page = self.backend.get_cal_page(mode, packet[2])
-        return self._ok(bytes([0, 0, page & 0xFF]))
+            raise _Reply(ErrorCode.ERR_MODE_NOT_VALID, f"GET_CAL_PAGE mode 0x{args.mode:02X}")
+        page = self.backend.get_cal_page(mode, args.segment)
+        return [GET_CAL_PAGE.response.pack(page=page & 0xFF)]
 
     def _copy_cal_page(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 5)
-        self.backend.copy_cal_page(packet[1], packet[2], packet[3], packet[4])
-        return self._ok()
+        args = self._args(COPY_CAL_PAGE, packet)
+        self.backend.copy_cal_page(args.source_segment, args.source_page, args.dest_segment,
+                                   args.dest_page)
+        return [COPY_CAL_PAGE.response.pack()]
 
     # -- programming -----------------------------------------------------------------------
     def _program_start(self, packet: bytes) -> list[bytes]:
         self.backend.program_start()
         self.pgm_active = True
         cfg = self.config
-        mode = CommModeOptional(0)
-        if cfg.master_block_mode:
-            mode |= CommModeOptional.MASTER_BLOCK_MODE
-        if cfg.slave_block_mode:
-            mode |= CommModeOptional.SLAVE_BLOCK_MODE
-        payload = struct.pack(
-            "<BBBBBB",
-            0,
-            int(mode),
-            cfg.max_cto,
-            cfg.max_bs if cfg.master_block_mode else 0,
-            cfg.min_st_100us,
-            cfg.queue_size,
-        )
-        return self._ok(payload)
+        return [PROGRAM_START.response.pack(
+            comm_mode_pgm=cfg.comm_mode(pgm=True), max_cto_pgm=cfg.max_cto,
+            max_bs_pgm=cfg.reported_max_bs, min_st_pgm_100us=cfg.min_st_100us,
+            queue_size_pgm=cfg.queue_size)]
 
     def _program_clear(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 8)
-        mode = packet[1]
-        (length,) = struct.unpack_from("<I", packet, 4)
+        args = self._args(PROGRAM_CLEAR, packet)
         if not self.pgm_active:
             raise _Reply(ErrorCode.ERR_SEQUENCE, "PROGRAM_CLEAR before PROGRAM_START")
-        if mode != 0:
+        if args.mode != 0:
             raise _Reply(ErrorCode.ERR_OUT_OF_RANGE, "only absolute PROGRAM_CLEAR (mode 0)")
         if self._id_buffer is not None:
             raise _Reply(ErrorCode.ERR_SEQUENCE, "MTA points at the identification")
-        self.backend.program_clear(self._mta, length)
-        return self._ok()
+        self.backend.program_clear(self._mta, args.length)
+        return [PROGRAM_CLEAR.response.pack()]
 
     def _program(self, packet: bytes) -> list[bytes]:
-        self._need(packet, 2)
+        n = self._args(PROGRAM, packet).n
         if not self.pgm_active:
             raise _Reply(ErrorCode.ERR_SEQUENCE, "PROGRAM before PROGRAM_START")
-        if packet[1] == 0:
-            return self._ok()  # end of the memory segment
+        if n == 0:
+            return [PROGRAM.response.pack()]  # end of the memory segment
         return self._begin_block(
             packet, Command.PROGRAM, Command.PROGRAM_NEXT, self.config.master_block_mode
         )
@@ -742,4 +759,4 @@ class XcpSlave:
     def _program_reset(self, packet: bytes) -> list[bytes]:
         self.backend.program_reset()
         self._end_session()
-        return self._ok()
+        return [PROGRAM_RESET.response.pack()]
