@@ -161,13 +161,21 @@ class Firmware(SlaveBackend):
         return it.decode(bytes(mem[off:off + it.size]))
 
     def _set(self, name: str, value: object) -> None:
+        """Set a register the board itself owns, by the same encoder (and rules) the master
+        writes with: a value the map does not allow is a firmware bug, raised here."""
         it = self.map.item(name)
         mem, off = self._seg_and_offset(it)
-        if it.is_string:
-            raw = value.encode("ascii") if isinstance(value, str) else bytes(value)
-            mem[off:off + it.size] = raw.ljust(it.size, b"\x00")[:it.size]
-        else:
-            mem[off:off + it.size] = np.asarray(value).astype(it.dtype).reshape(-1).tobytes()
+        mem[off:off + it.size] = it.encode(value)
+
+    def _set_from_scenario(self, values: dict[str, object]) -> None:
+        """Set registers whose values come from the scenario; one the board's map does not
+        allow (e.g. a disk speed outside the rpm register's limits) is the scenario's fault."""
+        for name, value in values.items():
+            try:
+                self._set(name, value)
+            except MemoryMapError as exc:
+                raise EmulatorError(f"the scenario does not fit the board's registers: "
+                                    f"{exc}") from None
 
     def _write_identification(self) -> None:
         sc, f = self.scenario, self.fmt
@@ -183,8 +191,7 @@ class Firmware(SlaveBackend):
             "id_max_sections": f.max_sections, "id_gain_frac": f.gain_frac,
             "id_signal_frac": f.signal_frac, "id_acc_bits": f.acc_bits,
         }
-        for name, value in values.items():
-            self._set(name, value)
+        self._set_from_scenario(values)
 
     def _reset_parameters(self) -> None:
         sc = self.scenario
@@ -198,8 +205,7 @@ class Firmware(SlaveBackend):
         }
         self._memory["PARAM"][:] = bytes(len(self._memory["PARAM"]))
         self._memory["STATUS"][:] = bytes(len(self._memory["STATUS"]))
-        for name, value in defaults.items():
-            self._set(name, value)
+        self._set_from_scenario(defaults)
 
     # ------------------------------------------------------------------------------------
     # boot, images, calibration pages
@@ -353,7 +359,7 @@ class Firmware(SlaveBackend):
             a = it.address - seg.address
             value = it.decode(bytes(mem[a:a + it.size]))
             try:
-                it.check(np.asarray(value))
+                it.check(value)
             except MemoryMapError as exc:  # limits, enumeration, NaN
                 raise _slave_error(str(exc), ErrorCode.ERR_OUT_OF_RANGE) from None
             new[it.name] = value

@@ -31,8 +31,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from protocol.constants import (
     PID_ERROR,
     CalPageMode,
@@ -53,6 +51,7 @@ from protocol.errors import (
     XcpVerifyError,
 )
 from protocol.master_core import Chunk, MasterCore, Step
+from protocol.memory_map import Item, MemoryMap
 from protocol.packets import (
     CHECKSUM_LIMIT_ERROR,
     CONNECT,
@@ -152,9 +151,8 @@ class Master:
     transport : Transport
         The master end of a link (:class:`~protocol.can_transport.CanTransport`,
         :class:`~protocol.sxi.SerialTransport`).
-    memory_map : object, optional
-        Provides ``item(name)`` with ``name, address, dtype, count, unit, minimum, maximum,
-        access, page, description``; needed by :meth:`read` and :meth:`write`.
+    memory_map : protocol.memory_map.MemoryMap, optional
+        The board's items by name; needed by :meth:`read` and :meth:`write`.
     key_function : callable, optional
         ``(resource, seed) -> key`` (default :data:`protocol.seed_key.default_key_function`).
     timeouts : Timeouts, optional
@@ -173,7 +171,7 @@ class Master:
     def __init__(
         self,
         transport: Transport,
-        memory_map: Any = None,
+        memory_map: MemoryMap | None = None,
         key_function: KeyFunction | None = None,
         timeouts: Timeouts | None = None,
         retries: int = 2,
@@ -826,19 +824,24 @@ class Master:
             self.core.on_disconnect()
 
     # -- by name ---------------------------------------------------------------------------
-    def item(self, name: str) -> Any:
-        """The memory-map item called ``name``."""
+    def item(self, name: str) -> Item:
+        """The memory-map item called ``name``.
+
+        Raises
+        ------
+        XcpArgumentError
+            This Master has no memory map.
+        MemoryMapError
+            The map has no such item.
+        """
         if self.memory_map is None:
             raise XcpArgumentError("no memory map given to this Master: cannot address by name")
-        try:
-            return self.memory_map.item(name)
-        except KeyError:
-            raise XcpArgumentError(f"no item {name!r} in the memory map") from None
+        return self.memory_map.item(name)
 
     def read(self, name: str) -> Any:
         """Read item ``name``: a Python scalar (count 1), a numpy array, or a str."""
         item = self.item(name)
-        return _decode_item(item, self.upload(item.address, _item_end(item) - item.address))
+        return item.decode(self.upload(item.address, item.size))
 
     def read_many(self, names: list[str], max_span: int = 4096) -> dict[str, Any]:
         """Read several items with one verified upload of the span that covers them.
@@ -849,17 +852,16 @@ class Master:
         """
         items = sorted((self.item(name) for name in names), key=lambda i: i.address)
         values: dict[str, Any] = {}
-        group: list[Any] = []
+        group: list[Item] = []
 
         def flush_group() -> None:
             start = group[0].address
-            end = max(_item_end(i) for i in group)
-            raw = self.upload(start, end - start)
+            raw = self.upload(start, max(i.end for i in group) - start)
             for it in group:
-                values[it.name] = _decode_item(it, raw[it.address - start : _item_end(it) - start])
+                values[it.name] = it.decode(raw[it.address - start : it.end - start])
 
         for it in items:
-            if group and _item_end(it) - group[0].address > max_span:
+            if group and it.end - group[0].address > max_span:
                 flush_group()
                 group = []
             group.append(it)
@@ -869,58 +871,20 @@ class Master:
 
     def write(self, name: str, value: Any, verify: bool = True) -> None:
         """Write ``value`` (in the item's unit) to item ``name`` after checking access,
-        shape, type and limits here, before anything goes on the wire.
+        shape, type and limits here (:meth:`protocol.memory_map.Item.encode`), before
+        anything goes on the wire.
 
         ``verify=False`` skips the BUILD_CHECKSUM read-back, for command registers whose
         content changes as soon as they are written.
+
+        Raises
+        ------
+        XcpArgumentError
+            The item is read-only.
+        MemoryMapError
+            The value does not fit the item (the message names it).
         """
         item = self.item(name)
         if item.access != "RW":
             raise XcpArgumentError(f"{name} is read-only (access {item.access!r})")
-        self.download(item.address, encode_item_value(item, value), verify=verify)
-
-
-def _item_end(item: Any) -> int:
-    return int(item.address) + np.dtype(item.dtype).itemsize * int(item.count)
-
-
-def _decode_item(item: Any, raw: bytes) -> Any:
-    """The value of ``item`` in ``raw``: Python scalar (count 1), ndarray, or str."""
-    dtype = np.dtype(item.dtype)
-    values = np.frombuffer(raw, dtype=dtype)
-    if dtype.kind == "S":
-        return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
-    return values[0].item() if item.count == 1 else values.copy()
-
-
-def encode_item_value(item: Any, value: Any) -> bytes:
-    """Bytes of ``value`` for a memory-map ``item``; :class:`XcpArgumentError` if it does
-    not fit (shape, integer type, finiteness, item limits)."""
-    dtype = np.dtype(item.dtype)
-    if dtype.kind == "S":
-        raw = value.encode("ascii") if isinstance(value, str) else bytes(value)
-        size = dtype.itemsize * item.count
-        if len(raw) > size:
-            raise XcpArgumentError(f"{item.name}: {len(raw)} bytes do not fit {size}")
-        return raw.ljust(size, b"\x00")
-    try:
-        values = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise XcpArgumentError(f"{item.name}: {value!r} is not a number") from None
-    if values.size != item.count:
-        raise XcpArgumentError(f"{item.name}: expected {item.count} value(s), got {values.size}")
-    if not np.all(np.isfinite(values)):
-        raise XcpArgumentError(f"{item.name}: values must be finite")
-    unit = f" {item.unit}" if item.unit else ""
-    low, high = item.minimum, item.maximum
-    if low is not None and high is not None and (np.any(values < low) or np.any(values > high)):
-        bad = values[(values < low) | (values > high)][0]
-        raise XcpArgumentError(f"{item.name}: {bad:g}{unit} outside [{low:g}, {high:g}]{unit}")
-    if dtype.kind in "iu":
-        if np.any(values != np.round(values)):
-            raise XcpArgumentError(f"{item.name}: {item.dtype} holds integers only")
-        info = np.iinfo(dtype)
-        if np.any(values < info.min) or np.any(values > info.max):
-            raise XcpArgumentError(f"{item.name}: value outside the range of {item.dtype}")
-        return np.asarray(np.round(values), dtype=np.int64).astype(dtype).tobytes()
-    return values.astype(dtype).tobytes()
+        self.download(item.address, item.encode(value), verify=verify)

@@ -198,24 +198,42 @@ class Item:
         return self.access == "RW"
 
     def encode(self, value: object) -> bytes:
-        """The item's bytes for ``value`` (scalar, sequence of ``count`` values, or bytes/str
-        for a string item).
+        """The item's bytes for ``value``: the one value encoder of fineseek (the master
+        writes with it, the board firmware keeps its registers with it).
+
+        Parameters
+        ----------
+        value : scalar, sequence of ``count`` values, or str/bytes for a string item
+            In the item's unit.
 
         Raises
         ------
         MemoryMapError
-            If the value has the wrong shape, is not finite, or lies outside the limits.
+            Naming the item: a string that does not fit, a value that is not a number, the
+            wrong number of values, a non-finite value, a non-integer for an integer item, a
+            value outside the limits or the dtype, or not one of an enumeration's values.
         """
         if self.is_string:
-            raw = value.encode("ascii") if isinstance(value, str) else bytes(value)  # type: ignore[arg-type]
+            try:
+                raw = value.encode("ascii") if isinstance(value, str) else bytes(value)  # type: ignore[arg-type]
+            except (UnicodeEncodeError, TypeError) as exc:
+                raise MemoryMapError(f"{self.name}: {value!r} is not ASCII text ({exc})") from None
             if len(raw) > self.size:
                 raise MemoryMapError(f"{self.name}: {len(raw)} bytes do not fit in {self.size}")
             return raw.ljust(self.size, b"\x00")
-        arr = np.asarray(value, dtype=float).reshape(-1)
-        if arr.size != self.count:
-            raise MemoryMapError(f"{self.name}: expected {self.count} value(s), got {arr.size}")
-        self.check(arr)
-        return np.asarray(value).astype(self.dtype).reshape(-1).tobytes()
+        try:
+            values = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise MemoryMapError(f"{self.name}: {value!r} is not a number") from None
+        if values.size != self.count:
+            raise MemoryMapError(f"{self.name}: expected {self.count} value(s), got {values.size}")
+        self.check(value)
+        if np.dtype(self.dtype).kind in "iu":
+            exact = np.asarray(value).reshape(-1)
+            if exact.dtype.kind not in "iub":  # integral floats: 7200.0 is 7200
+                exact = np.round(values).astype(np.int64)
+            return exact.astype(self.dtype).tobytes()
+        return values.astype(self.dtype).tobytes()
 
     def decode(self, data: bytes) -> object:
         """The value held in ``data`` (``size`` bytes): a Python scalar for count 1, an ndarray
@@ -227,18 +245,31 @@ class Item:
         arr = np.frombuffer(bytes(data), dtype=self.dtype)
         return arr[0].item() if self.count == 1 else arr.copy()
 
-    def check(self, values: np.ndarray) -> None:
-        """Raise :class:`MemoryMapError` if any of ``values`` is not finite or is out of limits."""
+    def check(self, values: object) -> None:
+        """Raise :class:`MemoryMapError` naming the item if ``values`` break its rules: not
+        finite, not an integer for an integer item, outside the limits or the dtype's range,
+        not one of an enumeration's values. :meth:`encode` applies it to what it encodes;
+        the board applies it to what a write puts in a register."""
         if self.is_string:
             return
         v = np.asarray(values, dtype=float).reshape(-1)
         if not np.all(np.isfinite(v)):
             raise MemoryMapError(f"{self.name}: value is not finite")
+        kind = np.dtype(self.dtype).kind
+        if kind in "iu" and np.any(v != np.round(v)):
+            bad = v[v != np.round(v)][0]
+            raise MemoryMapError(f"{self.name}: {bad:g} is not an integer ({self.dtype} holds "
+                                 "integers only)")
         if np.any(v < self.minimum) or np.any(v > self.maximum):
             bad = v[(v < self.minimum) | (v > self.maximum)][0]
-            raise MemoryMapError(f"{self.name}: {bad:g} {self.unit} is outside "
-                                 f"[{self.minimum:g}, {self.maximum:g}]".replace("  ", " "))
-        if self.values and np.dtype(self.dtype).kind in "ui" and not self.bitfield:
+            unit = f" {self.unit}" if self.unit else ""
+            raise MemoryMapError(f"{self.name}: {bad:g}{unit} is outside "
+                                 f"[{self.minimum:g}, {self.maximum:g}]")
+        if kind in "iu":
+            info = np.iinfo(np.dtype(self.dtype))
+            if np.any(v < info.min) or np.any(v > info.max):
+                raise MemoryMapError(f"{self.name}: value outside the range of {self.dtype}")
+        if self.values and kind in "ui" and not self.bitfield:
             unknown = [int(x) for x in v if int(x) not in self.values]
             if unknown:
                 raise MemoryMapError(f"{self.name}: {unknown[0]} is not one of "

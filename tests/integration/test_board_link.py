@@ -12,7 +12,14 @@ from protocol import image
 from protocol.constants import CalPageMode, ErrorCode, IdType, Resource
 from protocol.dsp_format import FixedPointController
 from protocol.errors import XcpArgumentError, XcpError, XcpResponseError
-from protocol.memory_map import BOARD_MAP, ControllerSource, Mode, Status, boot_record
+from protocol.memory_map import (
+    BOARD_MAP,
+    ControllerSource,
+    MemoryMapError,
+    Mode,
+    Status,
+    boot_record,
+)
 
 CAL = BOARD_MAP.segment("CAL")
 BANKS = {ControllerSource.BANK_A: BOARD_MAP.segment("FLASH_A"),
@@ -58,8 +65,14 @@ def test_parameters_by_name_with_limits(link):
     master.write("rpm", 3600)
     assert master.read("rpm") == 3600
     master.write("rpm", 7200)
-    with pytest.raises(XcpArgumentError):
+    with pytest.raises(MemoryMapError, match="rpm: 50000 rev/min is outside"):
         master.write("rpm", 50_000)            # refused by the master before the wire
+    with pytest.raises(MemoryMapError, match="rpm: 3600.5 is not an integer"):
+        master.write("rpm", 3600.5)            # not truncated to 3600
+    with pytest.raises(MemoryMapError, match="mode: 5 is outside"):
+        master.write("mode", 5)
+    with pytest.raises(MemoryMapError, match="boot_active_bank: 0 is not one of 1=BANK_A"):
+        BOARD_MAP.item("boot_active_bank").encode(0)   # the enumeration, not only the limits
     with pytest.raises(XcpArgumentError):
         master.write("id_board", "X")          # read only
     # the board refuses on its own what the master let through raw

@@ -149,13 +149,13 @@ def test_a_serial_device_that_does_not_exist_is_a_link_error(capsys, tmp_path):
 # -- values out of range -----------------------------------------------------------------------
 @pytest.mark.parametrize("argv, output, words", [
     (["capture", "--fast", "--rpm", "-5", "--out", "{tmp}/c.mcap"], "c.mcap",
-     "rpm: -5 rev/min outside [600, 12000]"),
+     "rpm: -5 rev/min is outside [600, 12000]"),
     (["capture", "--fast", "--decimation", "5000", "--out", "{tmp}/c.mcap"], "c.mcap",
-     "capture_decimation: 5000 outside [1, 1024]"),
+     "capture_decimation: 5000 is outside [1, 1024]"),
     (["seek", "--fast", "--rpm", "-5", "--out", "{tmp}/s.mcap"], "s.mcap",
-     "rpm: -5 rev/min outside"),
+     "rpm: -5 rev/min is outside"),
     (["adjust", "--fast", "--rpm", "-5", "--out", "{tmp}/adjust.json"], "adjust.json",
-     "rpm: -5 rev/min outside"),
+     "rpm: -5 rev/min is outside"),
     (["info", "--fast", "--timeout", "-1"], None, "timeout t1 must be positive"),
     (["run", "--fast", "--timeout", "-1", "--out", "{tmp}/run"], "run",
      "timeout t1 must be positive"),
@@ -186,9 +186,11 @@ def bad_files(tmp_path) -> dict[str, Path]:
     config.write_text("[seek]\npeak_speed = 3\n")
     img = tmp_path / "bad.img"
     img.write_bytes(b"FSCI" + bytes(148))
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[disk]\nrpm = 300.0\n")
     mcap = tmp_path / "bad.mcap"
     mcap.write_bytes(b"\x89MCAP0\r\n" + bytes(100))
-    return {"scenario": scenario, "config": config, "image": img, "mcap": mcap,
+    return {"scenario": scenario, "slow": slow, "config": config, "image": img, "mcap": mcap,
             "dir": tmp_path / "no-such-run"}
 
 
@@ -196,6 +198,8 @@ def bad_files(tmp_path) -> dict[str, Path]:
     (["info", "--fast", "--scenario", "{scenario}"], None, "[disk] rpm must be a number"),
     (["capture", "--fast", "--scenario", "{scenario}", "--out", "{tmp}/c.mcap"], "c.mcap",
      "[disk] rpm must be a number"),
+    (["seek", "--fast", "--scenario", "{slow}"], None,
+     "the scenario does not fit the board's registers: rpm: 300 rev/min is outside"),
     (["seek", "--fast", "--config", "{config}"], None, "peak_speed"),
     (["adjust", "--fast", "--config", "{config}", "--out", "{tmp}/adjust.json"], "adjust.json",
      "peak_speed"),

@@ -13,10 +13,10 @@ Memory (byte addresses):
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 from protocol.constants import CalPageMode, Command, ErrorCode, Resource
 from protocol.errors import XcpSlaveError
+from protocol.memory_map import Item, MemoryMap, Segment
 from protocol.seed_key import default_key_function
 from protocol.slave_core import SlaveBackend
 
@@ -139,34 +139,17 @@ class FakeBoard(SlaveBackend):
         return None
 
 
-@dataclass(frozen=True)
-class FakeItem:
-    name: str
-    address: int
-    dtype: str
-    count: int
-    unit: str
-    minimum: float
-    maximum: float
-    access: str
-    page: str = "ram"
-    description: str = ""
-
-
-class FakeMap:
-    def __init__(self, items):
-        self._items = {i.name: i for i in items}
-
-    def item(self, name):
-        return self._items[name]
-
-
-FAKE_MAP = FakeMap(
+#: the fake board's memory, described the way a real board's map is (protocol.memory_map)
+FAKE_MAP = MemoryMap(
+    [Segment("ID", ID_BASE, ID_SIZE, "ROM", "R", "identification"),
+     Segment("RAM", RAM_BASE, RAM_SIZE, "RAM", "RW", "calibration RAM", cal_segment=0)],
     [
-        FakeItem("board_name", ID_BASE, "|S16", 1, "", 0, 0, "R"),
-        FakeItem("gain", RAM_BASE, "<f4", 1, "", -10.0, 10.0, "RW"),
-        FakeItem("rpm", RAM_BASE + 4, "<u2", 1, "1/min", 0, 12000, "RW"),
-        FakeItem("offset", RAM_BASE + 8, "<i4", 1, "m/s", -1000, 1000, "RW"),
-        FakeItem("table", RAM_BASE + 64, "<i4", 100, "", -(2**31), 2**31 - 1, "RW"),
-    ]
+        Item("board_name", ID_BASE, "|S16", 1, "", 0, 0, "R", "ID", "board and firmware"),
+        Item("gain", RAM_BASE, "<f4", 1, "", -10.0, 10.0, "RW", "RAM", "loop gain"),
+        Item("rpm", RAM_BASE + 4, "<u2", 1, "1/min", 0, 12000, "RW", "RAM", "disk speed"),
+        Item("offset", RAM_BASE + 8, "<i4", 1, "m/s", -1000, 1000, "RW", "RAM", "offset"),
+        Item("table", RAM_BASE + 64, "<i4", 100, "", -(2**31), 2**31 - 1, "RW", "RAM",
+             "a table"),
+    ],
+    version=1,
 )

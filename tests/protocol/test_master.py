@@ -15,6 +15,7 @@ from protocol.errors import (
     XcpVerifyError,
 )
 from protocol.master import Master, Timeouts
+from protocol.memory_map import MemoryMapError
 from protocol.seed_key import hmac_key_function
 from protocol.slave_core import SlaveConfig
 from tests.protocol.fake_board import (
@@ -111,15 +112,15 @@ def test_read_write_by_name_with_types_units_limits(link, board):
         master.write("table", table)
         np.testing.assert_array_equal(master.read("table"), table)
         assert master.read("board_name") == "FAKE-BOARD 1.0"
-        with pytest.raises(XcpArgumentError, match="outside"):
+        with pytest.raises(MemoryMapError, match=r"rpm: 13000 1/min is outside \[0, 12000\]"):
             master.write("rpm", 13000)
-        with pytest.raises(XcpArgumentError, match="integers"):
+        with pytest.raises(MemoryMapError, match="offset: 1.5 is not an integer"):
             master.write("offset", 1.5)
         with pytest.raises(XcpArgumentError, match="read-only"):
             master.write("board_name", "X")
-        with pytest.raises(XcpArgumentError, match="expected 100"):
+        with pytest.raises(MemoryMapError, match="expected 100"):
             master.write("table", [1, 2, 3])
-        with pytest.raises(XcpArgumentError, match="no item"):
+        with pytest.raises(MemoryMapError, match="no item"):
             master.read("nonexistent")
         assert master.read("rpm") == 7200  # nothing bad reached the board
 

@@ -73,6 +73,23 @@ def test_values_are_checked_against_limits_and_enumerations():
     assert issubclass(MemoryMapError, DataError) and not issubclass(MemoryMapError, XcpError)
 
 
+def test_one_encoder_rejects_what_it_cannot_store_exactly():
+    """The master writes and the board keeps its registers with this one encoder: an integer
+    register never receives a truncated float, a string never a non-ASCII one."""
+    rpm = BOARD_MAP.item("rpm")
+    assert rpm.encode(7200.0) == rpm.encode(7200) == struct.pack("<H", 7200)
+    with pytest.raises(MemoryMapError, match=r"rpm: 7200.5 is not an integer \(<u2 holds"):
+        rpm.encode(7200.5)
+    with pytest.raises(MemoryMapError, match="rpm: 'fast' is not a number"):
+        rpm.encode("fast")
+    coefficients = BOARD_MAP.item("cal_coefficients")
+    big = [2**31 - 1] * coefficients.count
+    assert coefficients.decode(coefficients.encode(big)).tolist() == big   # exact at the edge
+    with pytest.raises(MemoryMapError, match="not ASCII"):
+        BOARD_MAP.item("cal_format_name").encode("FSQ29-DF1\u00e9")
+    assert BOARD_MAP.item("injection_frequency").encode(700.25) == struct.pack("<f", 700.25)
+
+
 def test_calibration_items_sit_where_the_image_puts_its_fields():
     ctl = FixedPointController([[2**29, -5, 7, -(2**30), 2**28], [11, 12, 13, 14, 15]],
                                [3, -2], 123456)
