@@ -5,9 +5,11 @@
 handling:
 
 * every response is awaited for the timeout of its command (:class:`Timeouts`);
-* after a timeout the master flushes stale packets and sends SYNCH, reading until the
-  slave's ERR_CMD_SYNCH, which delimits everything older; then it repeats the command (at
-  most ``retries`` times) only when the command is idempotent;
+* what to do after a failure is decided by the sans-IO
+  :class:`~protocol.master_core.RetryPolicy` (docs/protocol.md has its table); the Master
+  carries the decision out: after a timeout it flushes stale packets and sends SYNCH, reading
+  until the slave's ERR_CMD_SYNCH, which delimits everything older, then repeats the
+  command (at most ``retries`` times) only when the command is idempotent;
 * ERR_CMD_BUSY ("command not executed") is repeated for up to t7 for any command.
 
 Idempotent, hence repeated: CONNECT, GET_STATUS, GET_COMM_MODE_INFO, GET_ID (with its
@@ -50,10 +52,18 @@ from protocol.errors import (
     XcpTimeoutError,
     XcpVerifyError,
 )
-from protocol.master_core import Chunk, MasterCore, Step
+from protocol.master_core import (
+    Action,
+    Chunk,
+    MasterCore,
+    Operation,
+    RetryPolicy,
+    Scope,
+    Step,
+    max_checksum_block,
+)
 from protocol.memory_map import Item, MemoryMap
 from protocol.packets import (
-    CHECKSUM_LIMIT_ERROR,
     CONNECT,
     COPY_CAL_PAGE,
     DISCONNECT,
@@ -98,15 +108,9 @@ log = logging.getLogger(__name__)
 #: ``progress(done_bytes, total_bytes)``
 Progress = Callable[[int, int], None]
 
-# Error codes after which repeating an idempotent exchange can succeed: a frame of a block
-# was lost or duplicated (sequence), or arrived truncated (syntax).
-_TRANSIENT = {ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX}
-_KNOWN_CODES = {int(c) for c in ErrorCode}
-# Answers no repeat can change: the request itself is refused (or the board stays busy).
-_PERMANENT = {ErrorCode.ERR_CMD_BUSY, ErrorCode.ERR_CMD_UNKNOWN, ErrorCode.ERR_ACCESS_DENIED,
-              ErrorCode.ERR_ACCESS_LOCKED, ErrorCode.ERR_WRITE_PROTECTED,
-              ErrorCode.ERR_PAGE_NOT_VALID, ErrorCode.ERR_MODE_NOT_VALID,
-              ErrorCode.ERR_SEGMENT_NOT_VALID, ErrorCode.ERR_PGM_ACTIVE}
+_CONNECT = Operation(Command.CONNECT, Scope.SEQUENCE, connected=False)
+_GET_ID = Operation(Command.GET_ID, Scope.SEQUENCE)
+_DOWNLOAD = Operation(Command.DOWNLOAD, Scope.DOWNLOAD)
 
 
 @dataclass(frozen=True)
@@ -176,13 +180,12 @@ class Master:
         timeouts: Timeouts | None = None,
         retries: int = 2,
     ) -> None:
-        if retries < 0:
-            raise XcpArgumentError(f"retries must be >= 0, got {retries}")
         self.transport = transport
         self.memory_map = memory_map
         self.key_function = key_function or default_key_function
         self.timeouts = timeouts or Timeouts()
         self.retries = retries
+        self.policy = RetryPolicy(retries, self.CAREFUL_ATTEMPTS, self.timeouts.t7)
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
@@ -261,58 +264,41 @@ class Master:
     ) -> Any:
         """Run ``steps`` and return ``decode(responses of the last step)`` (or the responses).
 
-        After a timeout, a malformed response (``decode`` raising XcpPacketError: a stale
-        or truncated packet) or a transient error, the whole exchange is repeated if
-        ``idempotent``. ``skip_first`` leaves out the first step on the first attempt only
-        (a SET_MTA to where the MTA already points).
+        A failure (a timeout, a malformed response -- ``decode`` raising XcpPacketError: a
+        stale or truncated packet --, a refusal) goes to :attr:`policy`, and the exchange is
+        repeated, resynchronized or given up as it decides. ``skip_first`` leaves out the
+        first step on the first attempt only (a SET_MTA to where the MTA already points).
         """
         attempt = 0
-        busy_until: float | None = None
+        busy_since: float | None = None
+        op = Operation(steps[-1].command, Scope.EXCHANGE, idempotent,
+                       steps[0].command == Command.SET_MTA, self.core.connected)
         while True:
             try:
                 responses: list[bytes] = []
                 for step in steps[1:] if (skip_first and attempt == 0) else steps:
                     responses = self._send_step(step)
                 return decode(responses) if decode is not None else responses
-            except XcpResponseError as exc:
-                if exc.code == ErrorCode.ERR_CMD_BUSY:
-                    now = time.monotonic()
-                    busy_until = busy_until or now + self.timeouts.t7
-                    if now < busy_until:
-                        time.sleep(min(0.01, busy_until - now))
-                        continue
+            except XcpError as exc:
+                busy = isinstance(exc, XcpResponseError) and exc.code == ErrorCode.ERR_CMD_BUSY
+                now = time.monotonic()
+                if busy and busy_since is None:
+                    busy_since = now
+                waited = now - busy_since if busy and busy_since is not None else 0.0
+                action = self.policy.decide(op, exc, attempt, waited)
+                if action == Action.WAIT_RETRY:
+                    time.sleep(min(0.01, self.policy.busy_limit_s - waited))
+                    continue
+                if action in (Action.RESYNC_RETRY, Action.RESYNC_GIVE_UP):
+                    self._recover()
+                if action not in (Action.RETRY, Action.RESYNC_RETRY):
                     raise
-                transient = (
-                    exc.code in _TRANSIENT
-                    # an error code the standard does not define: a damaged (padded) frame
-                    or exc.code not in _KNOWN_CODES
-                    # the answer to an earlier SYNCH (recovery), delayed or duplicated
-                    or (exc.code == ErrorCode.ERR_CMD_SYNCH
-                        and steps[-1].command != Command.SYNCH)
-                    # the SET_MTA this exchange starts with may have been cut short or lost,
-                    # leaving the slave's MTA elsewhere; the repeat sends it again
-                    or (exc.code == ErrorCode.ERR_OUT_OF_RANGE
-                        and steps[0].command == Command.SET_MTA))
-                if not (idempotent and transient and attempt < self.retries):
-                    raise
-                reason: XcpError = exc
-            except (XcpTimeoutError, XcpPacketError) as exc:
-                if not self.core.connected:  # no SYNCH before CONNECT: just repeat
-                    if idempotent and attempt < self.retries:
-                        attempt += 1
-                        self.stats["repeats"] += 1
-                        self.transport.flush()
-                        continue
-                    raise
-                self._recover()
-                if not (idempotent and attempt < self.retries):
-                    raise
-                reason = exc
-            attempt += 1
-            self.stats["repeats"] += 1
-            log.warning("repeating %s after: %s", steps[-1].command.name, reason)
-            if isinstance(reason, XcpResponseError):
-                self._recover()
+                attempt += 1
+                self.stats["repeats"] += 1
+                if action == Action.RETRY:
+                    self.transport.flush()
+                else:
+                    log.warning("repeating %s after: %s", steps[-1].command.name, exc)
 
     def _command(
         self,
@@ -372,8 +358,8 @@ class Master:
                     )
                 self.get_status()
                 break
-            except XcpPacketError as exc:
-                if attempt >= self.retries:
+            except XcpError as exc:
+                if self.policy.decide(_CONNECT, exc, attempt) != Action.RETRY:
                     self.core.on_disconnect()
                     raise
                 attempt += 1
@@ -496,8 +482,8 @@ class Master:
                                               -(-n // (self.core.max_cto - 1))),))
                     data += self.core.upload_data(chunk, self._exchange(chunk.steps, False))
                 return bytes(data)
-            except (XcpTimeoutError, XcpPacketError):
-                if attempt >= self.retries:
+            except XcpError as exc:
+                if self.policy.decide(_GET_ID, exc, attempt) != Action.RETRY:
                     raise
                 attempt += 1
                 self.stats["repeats"] += 1
@@ -545,13 +531,13 @@ class Master:
         try:
             return self._exchange(chunk.steps, True, skip,
                                   lambda r: self.core.upload_data(chunk, r))
-        except (XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if isinstance(exc, XcpLinkLostError) or (
-                    isinstance(exc, XcpResponseError) and exc.code not in _TRANSIENT):
+        except XcpError as exc:
+            last = chunk.steps[-1]
+            op = Operation(last.command, Scope.UPLOAD_BLOCK, connected=self.core.connected,
+                           packets=last.responses if last.command == Command.UPLOAD else 1)
+            if self.policy.decide(op, exc, 0) != Action.SPLIT:
                 raise
             halves = self.core.split_upload(chunk)
-            if not halves or not self.core.connected:
-                raise
             self.stats["splits"] = self.stats.get("splits", 0) + 1
             log.warning("upload block 0x%08X+%d failed (%s); retrying it in halves",
                         chunk.address, chunk.length, exc)
@@ -576,10 +562,10 @@ class Master:
                 return data
             self._verify(address, data)
             return data
-        except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if not (verify and n > 0) or not self.core.connected or isinstance(
-                    exc, XcpLinkLostError) or (
-                    isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+        except XcpError as exc:
+            op = Operation(Command.UPLOAD, Scope.UPLOAD, connected=self.core.connected,
+                           verified=verify and n > 0)
+            if self.policy.decide(op, exc, 0) != Action.CAREFUL:
                 raise
             log.warning("upload 0x%08X+%d failed (%s); repeating it block by block",
                         address, n, exc)
@@ -610,11 +596,10 @@ class Master:
                                    lambda r, c=chunk: self.core.upload_data(c, r))
                     for chunk in self.core.upload_chunks(address + start, length))
                 self._verify(address + start, part)
-            except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
+            except XcpError as exc:
                 failures += 1
-                if failures >= self.CAREFUL_ATTEMPTS or not self.core.connected or isinstance(
-                        exc, XcpLinkLostError) or (
-                        isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+                op = Operation(Command.UPLOAD, Scope.CAREFUL_BLOCK, connected=self.core.connected)
+                if self.policy.decide(op, exc, failures) != Action.RETRY:
                     raise
                 log.debug("careful upload 0x%08X+%d: %s", address + start, length, exc)
                 continue
@@ -642,7 +627,8 @@ class Master:
         self._require_connected()
         data = bytes(data)
         bulk = len(data) > 0
-        for attempt in range(2):
+        attempt = 0
+        while True:
             chunks = self.core.download_chunks(address, data)
             self._run_chunks(chunks, True, progress, len(data), False)
             if not (verify and bulk):
@@ -650,9 +636,10 @@ class Master:
             try:
                 self._verify(address, data)
                 return
-            except XcpVerifyError:
-                if attempt:
+            except XcpError as exc:
+                if self.policy.decide(_DOWNLOAD, exc, attempt) != Action.RETRY:
                     raise
+                attempt += 1
                 log.warning("download 0x%08X+%d failed verification; repeating", address,
                             len(data))
 
@@ -671,14 +658,12 @@ class Master:
                 kind, value = self._exchange(
                     chunk.steps, True, decode=lambda r: decode_checksum(r[0])
                 )
-            except XcpResponseError as exc:
-                if (exc.code == ErrorCode.ERR_OUT_OF_RANGE
-                        and len(exc.packet) >= CHECKSUM_LIMIT_ERROR.size):
-                    limit = CHECKSUM_LIMIT_ERROR.unpack(exc.packet).max_block
-                    if 0 < limit < length:
-                        self.checksum_block = limit
-                        continue
-                raise
+            except XcpError as exc:
+                op = Operation(Command.BUILD_CHECKSUM, Scope.CHECKSUM, length=length)
+                if self.policy.decide(op, exc, 0) != Action.SHRINK:
+                    raise
+                self.checksum_block = max_checksum_block(exc) or length
+                continue
             if kind != ChecksumType.XCP_CRC_32:
                 raise XcpVerifyError(
                     f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"

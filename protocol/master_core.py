@@ -11,16 +11,33 @@ Block sizes. UPLOAD counts elements in one byte, so a chunk moves at most 255 by
 core takes the largest multiple of a packet's payload below that, so that no response
 packet of a block travels half empty: 252 bytes (36 x 7) on classic CAN, 252 (4 x 63) on
 64-byte CAN FD, MAX_CTO - 1 on SxI. Master blocks likewise carry multiples of MAX_CTO - 2.
+
+Retries. :class:`RetryPolicy` decides what the master does when an exchange, an upload block,
+a whole upload or download, a careful-mode block or a command sequence fails:
+``policy.decide(operation, error, attempt) -> Action`` (retry, resynchronize with SYNCH then
+retry, wait out a busy slave, split the block, switch to careful mode, shrink the checksum
+block, or give up). It is a pure function of what failed and how often; the blocking
+:class:`~protocol.master.Master` only carries the action out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
-from protocol.constants import Command
-from protocol.errors import XcpArgumentError, XcpError, XcpPacketError
+from protocol.constants import Command, ErrorCode
+from protocol.errors import (
+    XcpArgumentError,
+    XcpError,
+    XcpLinkLostError,
+    XcpPacketError,
+    XcpResponseError,
+    XcpTimeoutError,
+    XcpVerifyError,
+)
 from protocol.packets import (
     BUILD_CHECKSUM,
+    CHECKSUM_LIMIT_ERROR,
     DOWNLOAD,
     DOWNLOAD_MAX,
     LAYOUTS,
@@ -35,7 +52,7 @@ from protocol.packets import (
     response_payload,
 )
 
-__all__ = ["Step", "Chunk", "MasterCore"]
+__all__ = ["Step", "Chunk", "MasterCore", "Action", "Scope", "Operation", "RetryPolicy"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +75,252 @@ class Chunk:
     address: int
     length: int
     steps: tuple[Step, ...]
+
+
+# -- retry policy ----------------------------------------------------------------------------
+class Action(StrEnum):
+    """What the master does about a failure."""
+
+    GIVE_UP = "give up"                       # raise the error
+    RESYNC_GIVE_UP = "resync, give up"        # SYNCH (the link stays usable), then raise
+    RETRY = "retry"                           # repeat (stale packets flushed first)
+    RESYNC_RETRY = "resync, retry"            # SYNCH, then repeat
+    WAIT_RETRY = "wait, retry"                # the slave is busy: wait a little, repeat
+    SPLIT = "split"                           # repeat an upload block as two halves
+    CAREFUL = "careful"                       # redo an upload in small verified blocks
+    SHRINK = "shrink"                         # BUILD_CHECKSUM in the slave's largest block
+
+
+class Scope(StrEnum):
+    """Which unit of work failed: each has its own repeats, nested from the inside out."""
+
+    EXCHANGE = "exchange"             # the packets of one chunk or of one command
+    SEQUENCE = "sequence"             # CONNECT's or GET_ID's commands, repeated as a whole
+    UPLOAD_BLOCK = "upload block"     # an UPLOAD chunk whose exchange gave up
+    UPLOAD = "upload"                 # a whole upload whose fast path failed
+    CAREFUL_BLOCK = "careful block"   # one small verified block of a careful upload
+    DOWNLOAD = "download"             # a whole download whose end-to-end check failed
+    CHECKSUM = "checksum"             # a BUILD_CHECKSUM block the slave refused
+
+
+@dataclass(frozen=True)
+class Operation:
+    """What failed, as the policy needs to know it.
+
+    Attributes
+    ----------
+    command : Command
+        The command whose answer failed (an exchange's last command; CONNECT or GET_ID for a
+        sequence; UPLOAD, DOWNLOAD or BUILD_CHECKSUM for a transfer).
+    scope : Scope
+    idempotent : bool
+        Whether the exchange may be repeated (its chunk sets its own MTA, or the command has
+        no side effect).
+    starts_with_mta : bool
+        The exchange begins with its own SET_MTA.
+    connected : bool
+        A session is up (else no SYNCH: the slave would not answer it).
+    packets : int
+        Response packets of an upload block (1: nothing left to split).
+    verified : bool
+        An upload with its end-to-end check (careful mode needs it).
+    length : int
+        Bytes a BUILD_CHECKSUM block covers.
+    """
+
+    command: Command
+    scope: Scope = Scope.EXCHANGE
+    idempotent: bool = False
+    starts_with_mta: bool = False
+    connected: bool = True
+    packets: int = 1
+    verified: bool = True
+    length: int = 0
+
+
+# Refusals after which repeating an idempotent exchange can succeed: a frame of a block was
+# lost or duplicated (sequence), or arrived truncated (syntax).
+_LOST_FRAME = frozenset({ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX})
+_KNOWN_CODES = frozenset(int(c) for c in ErrorCode)
+# Refusals no repeat can change: the request itself is refused (or the board stays busy).
+_PERMANENT = frozenset({
+    ErrorCode.ERR_CMD_BUSY, ErrorCode.ERR_CMD_UNKNOWN, ErrorCode.ERR_ACCESS_DENIED,
+    ErrorCode.ERR_ACCESS_LOCKED, ErrorCode.ERR_WRITE_PROTECTED, ErrorCode.ERR_PAGE_NOT_VALID,
+    ErrorCode.ERR_MODE_NOT_VALID, ErrorCode.ERR_SEGMENT_NOT_VALID, ErrorCode.ERR_PGM_ACTIVE})
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """The master's decisions after a failure, as a pure function (no I/O, no clock).
+
+    ======================  ====================================================  =================
+    scope                   failure                                               action
+    ======================  ====================================================  =================
+    any                     the link is lost (XcpLinkLostError)                   give up
+    exchange                ERR_CMD_BUSY, less than ``busy_limit_s`` waited       wait, retry
+    exchange                a lost-frame refusal (ERR_SEQUENCE, ERR_CMD_SYNTAX,   resync, retry
+                            an undefined code, a stray ERR_CMD_SYNCH,             (idempotent and
+                            ERR_OUT_OF_RANGE after its own SET_MTA)               repeats left)
+    exchange                timeout or malformed answer, connected                resync, retry
+                                                                                  (idempotent and
+                                                                                  repeats left),
+                                                                                  else resync,
+                                                                                  give up
+    exchange                timeout or malformed answer, not connected            retry (idem-
+                                                                                  potent, repeats
+                                                                                  left)
+    sequence                CONNECT: a malformed answer (a stale packet);         retry (repeats
+                            GET_ID: a timeout or a malformed answer               left)
+    upload block            timeout, malformed, a lost-frame refusal; more than   split
+                            one packet; connected
+    upload                  any failure but a permanent refusal; verified;        careful
+                            connected
+    careful block           any failure but a permanent refusal, fewer than       retry
+                            ``careful_attempts`` in a row; connected
+    download                the end-to-end check, first time                      retry
+    checksum                ERR_OUT_OF_RANGE naming a smaller maximum block       shrink
+    anything else                                                                 give up
+    ======================  ====================================================  =================
+
+    Parameters
+    ----------
+    retries : int
+        Repeats of an idempotent exchange, and of a sequence (the standard says 2).
+    careful_attempts : int
+        Failures in a row after which a careful upload gives up.
+    busy_limit_s : float
+        How long a command answered ERR_CMD_BUSY is repeated (the standard's t7).
+    """
+
+    retries: int = 2
+    careful_attempts: int = 8
+    busy_limit_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.retries < 0:
+            raise XcpArgumentError(f"retries must be >= 0, got {self.retries}")
+        if self.careful_attempts < 1:
+            raise XcpArgumentError(f"careful_attempts must be >= 1, got {self.careful_attempts}")
+
+    def decide(self, op: Operation, error: XcpError, attempt: int,
+               waited_s: float = 0.0) -> Action:
+        """What to do about ``error``.
+
+        Parameters
+        ----------
+        op : Operation
+            What failed.
+        error : XcpError
+            How it failed.
+        attempt : int
+            Repeats already made at this scope (in careful mode: failures in a row, this one
+            included).
+        waited_s : float
+            How long the exchange has been answered ERR_CMD_BUSY so far, s.
+
+        Returns
+        -------
+        Action
+        """
+        if isinstance(error, XcpLinkLostError):
+            return Action.GIVE_UP
+        return _DECIDE[op.scope](self, op, error, attempt, waited_s)
+
+    # -- one rule per scope ----------------------------------------------------------------
+    def _exchange(self, op: Operation, error: XcpError, attempt: int,
+                  waited_s: float) -> Action:
+        repeat = op.idempotent and attempt < self.retries
+        if isinstance(error, XcpResponseError):
+            if error.code == ErrorCode.ERR_CMD_BUSY:  # "not executed": any command may repeat
+                return Action.WAIT_RETRY if waited_s < self.busy_limit_s else Action.GIVE_UP
+            return Action.RESYNC_RETRY if repeat and self._lost_frame(op, error) else \
+                Action.GIVE_UP
+        if isinstance(error, XcpTimeoutError | XcpPacketError):
+            if not op.connected:  # no SYNCH before CONNECT: only repeat
+                return Action.RETRY if repeat else Action.GIVE_UP
+            return Action.RESYNC_RETRY if repeat else Action.RESYNC_GIVE_UP
+        return Action.GIVE_UP
+
+    @staticmethod
+    def _lost_frame(op: Operation, error: XcpResponseError) -> bool:
+        code = error.code
+        return (code in _LOST_FRAME
+                # an error code the standard does not define: a damaged (padded) frame
+                or code not in _KNOWN_CODES
+                # the answer to an earlier SYNCH (recovery), delayed or duplicated
+                or (code == ErrorCode.ERR_CMD_SYNCH and op.command != Command.SYNCH)
+                # the SET_MTA this exchange starts with may have been cut short or lost,
+                # leaving the slave's MTA elsewhere; the repeat sends it again
+                or (code == ErrorCode.ERR_OUT_OF_RANGE and op.starts_with_mta))
+
+    def _sequence(self, op: Operation, error: XcpError, attempt: int,
+                  waited_s: float) -> Action:
+        # CONNECT's exchanges repeat their own timeouts; a stale packet of an earlier session
+        # answering the wrong command is worth a new sequence. GET_ID's uploads follow the MTA
+        # GET_ID set, so only the whole sequence can be repeated.
+        kinds = (XcpPacketError,) if op.command == Command.CONNECT else \
+            (XcpTimeoutError, XcpPacketError)
+        return Action.RETRY if isinstance(error, kinds) and attempt < self.retries else \
+            Action.GIVE_UP
+
+    def _upload_block(self, op: Operation, error: XcpError, attempt: int,
+                      waited_s: float) -> Action:
+        # a block of n frames survives a per-frame loss p only with (1 - p)^n
+        if isinstance(error, XcpResponseError) and error.code not in _LOST_FRAME:
+            return Action.GIVE_UP
+        if not isinstance(error, XcpTimeoutError | XcpPacketError | XcpResponseError):
+            return Action.GIVE_UP
+        return Action.SPLIT if op.packets > 1 and op.connected else Action.GIVE_UP
+
+    def _upload(self, op: Operation, error: XcpError, attempt: int,
+                waited_s: float) -> Action:
+        if not (op.verified and op.connected) or self._permanent(error):
+            return Action.GIVE_UP
+        return Action.CAREFUL if self._transient(error) else Action.GIVE_UP
+
+    def _careful_block(self, op: Operation, error: XcpError, attempt: int,
+                       waited_s: float) -> Action:
+        if attempt >= self.careful_attempts or not op.connected or self._permanent(error):
+            return Action.GIVE_UP
+        return Action.RETRY if self._transient(error) else Action.GIVE_UP
+
+    def _download(self, op: Operation, error: XcpError, attempt: int,
+                  waited_s: float) -> Action:
+        return Action.RETRY if isinstance(error, XcpVerifyError) and attempt == 0 else \
+            Action.GIVE_UP
+
+    def _checksum(self, op: Operation, error: XcpError, attempt: int,
+                  waited_s: float) -> Action:
+        limit = max_checksum_block(error)
+        return Action.SHRINK if limit is not None and 0 < limit < op.length else Action.GIVE_UP
+
+    @staticmethod
+    def _transient(error: XcpError) -> bool:
+        return isinstance(error, XcpVerifyError | XcpTimeoutError | XcpPacketError
+                          | XcpResponseError)
+
+    @staticmethod
+    def _permanent(error: XcpError) -> bool:
+        return isinstance(error, XcpResponseError) and error.code in _PERMANENT
+
+
+_DECIDE = {
+    Scope.EXCHANGE: RetryPolicy._exchange,
+    Scope.SEQUENCE: RetryPolicy._sequence,
+    Scope.UPLOAD_BLOCK: RetryPolicy._upload_block,
+    Scope.UPLOAD: RetryPolicy._upload,
+    Scope.CAREFUL_BLOCK: RetryPolicy._careful_block,
+    Scope.DOWNLOAD: RetryPolicy._download,
+    Scope.CHECKSUM: RetryPolicy._checksum,
+}
+
+
+def max_checksum_block(error: XcpError) -> int | None:
+    """The largest BUILD_CHECKSUM block an ERR_OUT_OF_RANGE refusal names, or None."""
+    if not (isinstance(error, XcpResponseError) and error.code == ErrorCode.ERR_OUT_OF_RANGE
+            and len(error.packet) >= CHECKSUM_LIMIT_ERROR.size):
+        return None
+    return int(CHECKSUM_LIMIT_ERROR.unpack(error.packet).max_block)
 
 
 def _multiple_below(limit: int, unit: int) -> int:
