@@ -1,4 +1,4 @@
-"""`fineseek run`: the whole data flow of shared/design.md as bench steps.
+"""`fineseek run`: the whole data flow of a run (docs/run.md, "The steps of a run") as bench steps.
 
 identify -> read the board's controller -> loop gain adjustment -> disturbance captures on
 several disks at every speed -> estimation -> reference profile -> L_min, weight fit, robust
@@ -376,7 +376,7 @@ def figures(ctx: RunContext) -> None:
     run_figures.draw_all(ctx)
 
 
-#: The run's steps, in order (shared/design.md, "Data flow of one fineseek run").
+#: The run's steps, in order (docs/run.md, "The steps of a run").
 STEPS = (identify, read_controller, gain_adjustment, disturbance_captures, estimate, reference,
          design, paper_controller, flash, final_seek)
 #: Always run, whatever happened.

@@ -1,4 +1,4 @@
-"""The steps of a bench run (shared/design.md, "Data flow of one fineseek run") and the helpers
+"""The steps of a bench run (docs/run.md, "The steps of a run") and the helpers
 that the single-step commands reuse.
 
 Each step is a function of a :class:`bench.steps.RunContext`. Plugs: ``"board"`` (a
