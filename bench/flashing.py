@@ -28,8 +28,11 @@ while the record is erased). :func:`read_state` reports what an interrupted atte
 :func:`flash` with the same image resumes it (skipping what is already done), and
 :func:`rollback` undoes it (or, with nothing interrupted, switches back to the other bank).
 
-Every step is an event ``on_event(kind, message, data)`` (kinds ``flash.<step>``, the bench
-puts them on the MCAP log channel) and a log line.
+The decisions are pure functions of what :func:`read_state` found and what is asked:
+:func:`plan_flash`, :func:`plan_rollback` and :func:`plan_revert` return a :class:`FlashPlan`
+(its :class:`FlashStep` s, the bank it ends on, what it resumes), and an executor carries the
+plan out over the master. Every step is an event ``on_event(kind, message, data)`` (kinds
+``flash.<step>``, the bench puts them on the MCAP log channel) and a log line.
 """
 
 from __future__ import annotations
@@ -54,10 +57,15 @@ __all__ = [
     "BankState",
     "BoardState",
     "FlashError",
+    "FlashPlan",
     "FlashResult",
+    "FlashStep",
     "SeekTest",
     "SeekVerdict",
     "flash",
+    "plan_flash",
+    "plan_revert",
+    "plan_rollback",
     "read_identification",
     "read_state",
     "rollback",
@@ -332,7 +340,198 @@ def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardStat
 
 
 # ------------------------------------------------------------------------------------------
-# the procedure
+# the plan: what is on the board + what is asked -> the steps (pure, no I/O)
+
+
+@dataclass(frozen=True)
+class FlashStep:
+    """One step of a :class:`FlashPlan`.
+
+    Attributes
+    ----------
+    action : str
+        ``note`` (say what the plan resumes, rolls back or reverts, and why), ``ram-trial``
+        (download to the working page and select it), ``ram-seek`` (the seek
+        test on it; failing restores the page), ``ram-check`` (the board runs the trial
+        image), ``unlock`` (PGM seed/key, PROGRAM_START), ``program`` (make ``bank`` hold
+        the image: erase, program and verify it; with ``erase`` False verify first and
+        program only after a fault), ``erase`` (erase a torn ``bank``), ``commit`` (the boot
+        record selecting ``bank`` with ``sequence``), ``reset`` (PROGRAM_RESET, connect
+        again), ``reverify`` (``bank`` boots and runs ``crc32``), ``health`` (the seek test on
+        the booted controller; failing reverts to ``bank`` when it is set).
+    bank : int or None
+    sequence : int or None
+    crc32 : int or None
+    erase : bool
+        ``program`` only: erase and program from the start. False for a bank that already
+        holds the image (verify first).
+    may_erase : bool
+        ``program`` only: after a fault the bank may be erased and programmed again. False
+        for the active bank, which is never erased.
+    """
+
+    action: str
+    bank: int | None = None
+    sequence: int | None = None
+    crc32: int | None = None
+    erase: bool = True
+    may_erase: bool = True
+
+
+@dataclass(frozen=True)
+class FlashPlan:
+    """What :func:`flash` or :func:`rollback` will do to the board, decided before anything
+    is sent.
+
+    Attributes
+    ----------
+    steps : tuple of FlashStep
+        In order.
+    bank : int
+        The bank the board boots when the plan completes; 0 for a RAM-only trial.
+    crc32 : int
+        CRC-32 of the image it runs then.
+    resumed : str or None
+        What an interrupted earlier attempt (or an earlier flash of the same image) lets the
+        plan skip: ``already-flashed``, ``booted-uncommitted``, ``programmed``,
+        ``pending-reset``; ``rollback`` for a rollback.
+    note : str
+        One line saying why, for the event log (empty for a plain flash).
+    done : str
+        The last event's message.
+    """
+
+    steps: tuple[FlashStep, ...]
+    bank: int
+    crc32: int
+    resumed: str | None = None
+    note: str = ""
+    done: str = ""
+
+
+def _other(bank: int) -> int:
+    return BANK_B if bank == BANK_A else BANK_A
+
+
+def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False) -> FlashPlan:
+    """The steps that put the image with ``crc32`` on a board in state ``found``.
+
+    Always a RAM trial first (unless the board already boots and runs this very image), then
+    only the inactive bank is programmed and verified, the boot record (the commit marker)
+    written last, the board reset and re-verified, and the health check run with the old bank
+    to revert to. A bank that already holds the image (an interrupted attempt) is not
+    programmed again; a torn or CRC-failing bank is erased and programmed anew.
+
+    Parameters
+    ----------
+    found : BoardState
+        :func:`read_state` before anything was done.
+    crc32 : int
+        The image's CRC-32 (its own CRC field).
+    ram_only : bool
+        Stop after the RAM trial.
+
+    Returns
+    -------
+    FlashPlan
+    """
+    active = found.active_bank
+    if (not ram_only and active is not None and found.selected_bank == active
+            and found.banks[active].crc32 == crc32 and found.running_crc == crc32):
+        return FlashPlan(
+            (FlashStep("note"), FlashStep("reverify", active, crc32=crc32), FlashStep("health")),
+            active, crc32,
+            "already-flashed", f"bank {BANK_LETTER[active]} already holds and runs this image: "
+            "nothing to program",
+            f"bank {BANK_LETTER[active]} runs this image and is healthy (CRC 0x{crc32:08X})")
+    trial = (FlashStep("ram-trial", crc32=crc32), FlashStep("ram-seek"),
+             FlashStep("ram-check", crc32=crc32))
+    if ram_only:
+        return FlashPlan(trial, 0, crc32, done="RAM trial passed; flash untouched (the trial "
+                         "image runs until the next reset)")
+    target, resumed = found.inactive_bank, None
+    if active is not None and found.banks[active].crc32 == crc32 and found.running_crc == crc32:
+        target, resumed = active, "booted-uncommitted"   # booted by fall-back, record missing
+    elif found.banks[target].valid and found.banks[target].crc32 == crc32:
+        resumed = "pending-reset" if found.selected_bank == target else "programmed"
+    old_bank = next((b for b in (active, BANK_A, BANK_B)
+                     if b is not None and b != target and found.banks[b].valid), None)
+    steps = [*trial, *([FlashStep("note", target)] if resumed else []),
+             FlashStep("unlock")]                      # PROGRAM_RESET needs PGM unlocked too
+    if resumed != "pending-reset":
+        holds = resumed is not None
+        steps += [FlashStep("program", target, crc32=crc32, erase=not holds,
+                            may_erase=target != active),
+                  FlashStep("commit", target, sequence=(found.boot_sequence or 0) + 1)]
+    steps += [FlashStep("reset"), FlashStep("reverify", target, crc32=crc32),
+              FlashStep("health", old_bank)]
+    nxt = "reset" if resumed == "pending-reset" else "commit" if resumed else "program"
+    note = (f"an interrupted attempt left bank {BANK_LETTER[target]} holding this image "
+            f"({resumed}): next step {nxt}") if resumed else ""
+    return FlashPlan(tuple(steps), target, crc32, resumed, note,
+                     f"bank {BANK_LETTER[target]} committed and healthy (CRC 0x{crc32:08X})")
+
+
+def plan_revert(final: BoardState, old_bank: int | None) -> FlashPlan | None:
+    """After a failed health check: the steps back to ``old_bank`` (the boot record switched
+    back, the board reset and re-verified), or None when there is no valid bank to go to.
+
+    Parameters
+    ----------
+    final : BoardState
+        The state read after the reset into the new image.
+    old_bank : int or None
+        The bank the flash plan would revert to (:class:`FlashStep` ``health``'s bank).
+    """
+    if old_bank is None or not final.banks[old_bank].valid:
+        return None
+    crc = final.banks[old_bank].crc32 or 0
+    return FlashPlan((FlashStep("note"), FlashStep("unlock"),
+                      FlashStep("commit", old_bank, sequence=(final.boot_sequence or 0) + 1),
+                      FlashStep("reset"), FlashStep("reverify", old_bank, crc32=crc)),
+                     old_bank, crc, "revert",
+                     f"health check failed: switching back to bank {BANK_LETTER[old_bank]}")
+
+
+def plan_rollback(found: BoardState) -> FlashPlan:
+    """The steps that undo the last change to the board's flash.
+
+    With an interrupted attempt (torn bank, missing boot record, pending reset, fall-back) the
+    board keeps the controller it runs: torn banks other than it are erased and the boot
+    record rewritten to select the bank it booted. Otherwise the boot record is switched to the
+    other bank, which must hold a valid image.
+
+    Raises
+    ------
+    UsageError
+        Nothing to roll back to (the other bank is not valid, or the board runs its factory
+        controller with no valid bank).
+    """
+    if found.interrupted and found.active_bank is not None:
+        target = found.active_bank
+        why = (f"undoing the interrupted attempt ({', '.join(found.interrupted)}): keeping "
+               f"bank {BANK_LETTER[target]}")
+    else:
+        if found.active_bank is None:
+            raise UsageError("rollback: the board runs its factory controller; no bank to "
+                             "roll back from")
+        target = found.inactive_bank
+        if not found.banks[target].valid:
+            raise UsageError(f"rollback: {found.banks[target].describe()}: nothing to roll "
+                             "back to")
+        why = f"switching back to bank {BANK_LETTER[target]}"
+    crc = found.banks[target].crc32 or 0
+    torn = [FlashStep("erase", b) for b, st in found.banks.items()
+            if b != target and not st.erased and not st.valid]
+    steps = (FlashStep("note", target), FlashStep("unlock"), *torn,
+             FlashStep("commit", target, sequence=(found.boot_sequence or 0) + 1),
+             FlashStep("reset"), FlashStep("reverify", target, crc32=crc))
+    return FlashPlan(steps, target, crc, "rollback", why,
+                     f"board boots bank {BANK_LETTER[target]} (CRC 0x{crc:08X})")
+
+
+# ------------------------------------------------------------------------------------------
+# the executor: runs a plan's steps over the master
 
 
 class _Run:
@@ -430,10 +629,129 @@ def _seek(run: _Run, seek_test: SeekTest, step: str) -> SeekVerdict:
     return verdict
 
 
+class _Executor:
+    """Carries a :class:`FlashPlan` out over the master; the decisions are the plan's."""
+
+    def __init__(self, run: _Run, result: FlashResult, ident: Mapping[str, Any],
+                 data: bytes = b"", seek_test: SeekTest | None = None) -> None:
+        self.run = run
+        self.result = result
+        self.ident = ident
+        self.data = data
+        self.seek_test = seek_test
+        self._plan = FlashPlan((), 0, 0)       # the plan being carried out
+
+    def execute(self, plan: FlashPlan) -> None:
+        """Run every step of ``plan`` in order, then report it done."""
+        outer, self._plan = self._plan, plan
+        for step in plan.steps:
+            getattr(self, "_" + step.action.replace("-", "_"))(step)
+        self._plan = outer
+        if plan.resumed != "revert":
+            self.run.event("done", plan.done, bank=plan.bank, crc32=plan.crc32)
+
+    def _note(self, step: FlashStep) -> None:
+        plan = self._plan
+        kind = plan.resumed if plan.resumed in ("rollback", "revert") else "resume"
+        data = {} if step.bank is None else {"bank": step.bank}
+        if kind == "resume" and step.bank is not None:
+            data["resumed"] = plan.resumed
+        self.run.event(kind, plan.note, **data)
+
+    def _ram_trial(self, step: FlashStep) -> None:
+        master = self.run.master
+        cal = master.memory_map.segment("CAL")
+        with self.run.step("ram-trial"):
+            master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, 0, 0)
+            master.verified_download(cal.address, self.data)
+        self.run.event("ram-trial", f"image downloaded to the working page "
+                       f"(0x{cal.address:08X}) and verified", address=cal.address,
+                       size=len(self.data))
+
+    def _ram_seek(self, step: FlashStep) -> None:
+        assert self.seek_test is not None
+        verdict = _seek(self.run, self.seek_test, "ram-seek")
+        self.result.seeks.append(verdict)
+        if verdict.passed:
+            return
+        with self.run.step("ram-restore"):
+            self.run.master.copy_cal_page(0, 1, 0, 0)
+        self.run.event("ram-restore", "working page restored from the flash reference")
+        raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
+
+    def _ram_check(self, step: FlashStep) -> None:
+        with self.run.step("ram-check"):
+            loaded_crc = int(self.run.master.read("controller_crc"))
+            source = int(self.run.master.read("controller_source"))
+        if loaded_crc != step.crc32 or source != 0:
+            raise FlashError("ram-check", f"the board ran CRC 0x{loaded_crc:08X} from "
+                             f"{_SOURCE_NAME.get(source, source)}, not the trial image")
+        if self._plan.bank == 0:                   # a RAM-only trial ends verified here
+            self.result.verified = True
+
+    def _unlock(self, step: FlashStep) -> None:
+        self.run.start_programming()
+
+    def _program(self, step: FlashStep) -> None:
+        assert step.bank is not None
+        _program_and_verify(self.run, step.bank, self.data, step.erase, step.may_erase)
+
+    def _erase(self, step: FlashStep) -> None:
+        assert step.bank is not None
+        seg = self.run.master.memory_map.segment(_SEGMENT[step.bank])
+        with self.run.step("erase"):
+            self.run.master.program_clear(seg.address, seg.size)
+        self.run.event("erase", f"torn bank {BANK_LETTER[step.bank]} erased", bank=step.bank)
+
+    def _commit(self, step: FlashStep) -> None:
+        assert step.bank is not None and step.sequence is not None
+        self.run.write_boot_record(step.bank, step.sequence)
+
+    def _reset(self, step: FlashStep) -> None:
+        self.run.reset()
+
+    def _reverify(self, step: FlashStep) -> None:
+        assert step.bank is not None and step.crc32 is not None
+        self.result.final = _expect_running(self.run, step.bank, step.crc32, self.ident)
+        self.result.bank, self.result.crc32, self.result.verified = step.bank, step.crc32, True
+
+    def _health(self, step: FlashStep) -> None:
+        assert self.seek_test is not None and self.result.final is not None
+        verdict = _seek(self.run, self.seek_test, "health")
+        self.result.seeks.append(verdict)
+        if verdict.passed:
+            return
+        if self.result.resumed == "already-flashed":
+            raise CheckFailed(f"health check failed on the flashed image: {verdict.message}")
+        new_bank = self.result.bank
+        back = plan_revert(self.result.final, step.bank)
+        if back is None:
+            raise CheckFailed(f"health check failed ({verdict.message}) and there is no "
+                              f"earlier bank to revert to: the board runs the new image from "
+                              f"bank {BANK_LETTER[new_bank]}")
+        self.execute(back)
+        self.result.reverted = True
+        raise CheckFailed(f"health check failed after the reset ({verdict.message}); reverted "
+                          f"to bank {BANK_LETTER[back.bank]} (CRC 0x{back.crc32:08X})")
+
+
+def _begin(master: Any, on_event: EventHook | None,
+           reconnect: Callable[[], None] | None) -> tuple[_Run, dict[str, Any], BoardState]:
+    run = _Run(master, on_event, reconnect)
+    with run.step("state"):
+        ident = read_identification(master)
+        found = read_state(master, ident)
+    run.event("state", found.describe(), state=found.as_dict())
+    return run, ident, found
+
+
 def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = False,
           plant: Any = None, seek: Any = None, on_event: EventHook | None = None,
           reconnect: Callable[[], None] | None = None) -> FlashResult:
     """Trial ``data`` on the RAM page and, if the seek test passes, commit it to flash.
+
+    Reads the board's state, checks the image (interlocks), plans the steps
+    (:func:`plan_flash`) and carries them out.
 
     Parameters
     ----------
@@ -470,13 +788,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
     FlashError
         The board failed or refused a step (exit 3); the message names the step.
     """
-    run = _Run(master, on_event, reconnect)
     data = bytes(data)
-    with run.step("state"):
-        ident = read_identification(master)
-        found = read_state(master, ident)
-    run.event("state", found.describe(), state=found.as_dict())
-
+    run, ident, found = _begin(master, on_event, reconnect)
     fmt = board_format(ident)
     checks = ("image", "stability", "current") if plant is not None else ("image",)
     _, report = run_interlocks(data, fmt, plant, seek, checks)
@@ -485,93 +798,11 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
     run.event("check", f"image CRC 0x{crc:08X} passes the interlocks ({', '.join(checks)})"
               + ("" if plant is not None else "; no plant given: stability and current "
                  "interlocks not run"), crc32=crc, checks=list(checks), **report.as_dict())
-    result = FlashResult(bank=0, crc32=crc, verified=False, found=found, steps=run.steps)
-
-    # already done (e.g. an earlier attempt got through its reset before it was cut)?
-    if (not ram_only and found.active_bank is not None and found.selected_bank ==
-            found.active_bank and found.banks[found.active_bank].crc32 == crc
-            and found.running_crc == crc):
-        result.resumed = "already-flashed"
-        run.event("resume", f"bank {BANK_LETTER[found.active_bank]} already holds and runs "
-                            "this image: nothing to program")
-        result.final = _expect_running(run, found.active_bank, crc, ident)
-        result.seeks.append(verdict := _seek(run, seek_test, "health"))
-        if not verdict.passed:
-            raise CheckFailed(f"health check failed on the flashed image: {verdict.message}")
-        result.bank, result.verified = found.active_bank, True
-        return result
-
-    # RAM trial
-    cal = master.memory_map.segment("CAL")
-    with run.step("ram-trial"):
-        master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, 0, 0)
-        master.verified_download(cal.address, data)
-    run.event("ram-trial", f"image downloaded to the working page (0x{cal.address:08X}) and "
-                           "verified", address=cal.address, size=len(data))
-    verdict = _seek(run, seek_test, "ram-seek")
-    result.seeks.append(verdict)
-    if not verdict.passed:
-        with run.step("ram-restore"):
-            master.copy_cal_page(0, 1, 0, 0)
-        run.event("ram-restore", "working page restored from the flash reference")
-        raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
-    with run.step("ram-check"):
-        loaded_crc = int(master.read("controller_crc"))
-        source = int(master.read("controller_source"))
-    if loaded_crc != crc or source != 0:
-        raise FlashError("ram-check", f"the board ran CRC 0x{loaded_crc:08X} from "
-                         f"{_SOURCE_NAME.get(source, source)}, not the trial image")
-    if ram_only:
-        result.verified = True
-        run.event("done", "RAM trial passed; flash untouched (the trial image runs until the "
-                          "next reset)", crc32=crc)
-        return result
-
-    # program the inactive bank, unless an interrupted attempt already got further
-    target, plan = found.inactive_bank, "program"
-    active = found.active_bank
-    if active is not None and found.banks[active].crc32 == crc and found.running_crc == crc:
-        target, plan = active, "commit"          # booted by fall-back, record missing
-        result.resumed = "booted-uncommitted"
-    elif found.banks[target].valid and found.banks[target].crc32 == crc:
-        if found.selected_bank == target:
-            plan, result.resumed = "reset", "pending-reset"
-        else:
-            plan, result.resumed = "commit", "programmed"
-    old_bank = next((b for b in (active, BANK_A, BANK_B)
-                     if b is not None and b != target and found.banks[b].valid), None)
-    if result.resumed:
-        run.event("resume", f"an interrupted attempt left bank {BANK_LETTER[target]} holding "
-                            f"this image ({result.resumed}): next step {plan}",
-                  resumed=result.resumed, bank=target)
-    run.start_programming()                   # PROGRAM_RESET needs PGM unlocked too
-    if plan != "reset":
-        _program_and_verify(run, target, data, erase=plan == "program")
-        run.write_boot_record(target, (found.boot_sequence or 0) + 1)
-    run.reset()
-    result.final = _expect_running(run, target, crc, ident)
-    result.bank, result.verified = target, True
-
-    verdict = _seek(run, seek_test, "health")
-    result.seeks.append(verdict)
-    if verdict.passed:
-        run.event("done", f"bank {BANK_LETTER[target]} committed and healthy "
-                          f"(CRC 0x{crc:08X})", bank=target, crc32=crc)
-        return result
-    # health check failed: back to the old bank
-    if old_bank is None or not result.final.banks[old_bank].valid:
-        raise CheckFailed(f"health check failed ({verdict.message}) and there is no earlier "
-                          f"bank to revert to: the board runs the new image from bank "
-                          f"{BANK_LETTER[target]}")
-    run.event("revert", f"health check failed: switching back to bank {BANK_LETTER[old_bank]}")
-    run.start_programming()
-    run.write_boot_record(old_bank, (result.final.boot_sequence or 0) + 1)
-    run.reset()
-    old_crc = result.final.banks[old_bank].crc32 or 0
-    result.final = _expect_running(run, old_bank, old_crc, ident)
-    result.bank, result.crc32, result.reverted = old_bank, old_crc, True
-    raise CheckFailed(f"health check failed after the reset ({verdict.message}); reverted to "
-                      f"bank {BANK_LETTER[old_bank]} (CRC 0x{old_crc:08X})")
+    plan = plan_flash(found, crc, ram_only=ram_only)
+    result = FlashResult(bank=0, crc32=crc, verified=False, found=found, steps=run.steps,
+                         resumed=plan.resumed)
+    _Executor(run, result, ident, data, seek_test).execute(plan)
+    return result
 
 
 #: times the inactive bank is erased and programmed again after a link fault (it is the
@@ -579,10 +810,12 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
 PROGRAM_ATTEMPTS = 3
 
 
-def _program_and_verify(run: _Run, bank: int, data: bytes, erase: bool) -> None:
+def _program_and_verify(run: _Run, bank: int, data: bytes, erase: bool,
+                        may_erase: bool = True) -> None:
     """Program (if ``erase``) and verify the inactive ``bank``; after a failed programming or
     verification, unlock again and erase and program it anew, up to ``PROGRAM_ATTEMPTS``
-    times. PROGRAM is not idempotent (a lost frame leaves the sequence broken), but the whole
+    times (never when ``may_erase`` is False: the bank the board booted is only verified).
+    PROGRAM is not idempotent (a lost frame leaves the sequence broken), but the whole
     erase-program-verify of the inactive bank is."""
     for attempt in range(1, PROGRAM_ATTEMPTS + 1):
         try:
@@ -591,7 +824,8 @@ def _program_and_verify(run: _Run, bank: int, data: bytes, erase: bool) -> None:
             _verify_bank(run, bank, data)
             return
         except FlashError as exc:
-            if attempt == PROGRAM_ATTEMPTS or exc.step not in ("program", "verify"):
+            if (attempt == PROGRAM_ATTEMPTS or exc.step not in ("program", "verify")
+                    or not may_erase):
                 raise
             run.event("retry", f"{exc}; erasing and programming bank {BANK_LETTER[bank]} "
                                f"again ({attempt + 1} of {PROGRAM_ATTEMPTS})",
@@ -627,12 +861,7 @@ def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
 
 def rollback(master: Any, *, on_event: EventHook | None = None,
              reconnect: Callable[[], None] | None = None) -> FlashResult:
-    """Undo the last change to the board's flash.
-
-    With an interrupted attempt (torn bank, missing boot record, pending reset, fall-back),
-    the board is made to keep the controller it runs now: the boot record is rewritten to
-    select the bank it booted, and the board reset. Otherwise the boot record is switched to
-    the other bank, which must hold a valid image.
+    """Undo the last change to the board's flash (:func:`plan_rollback` says how).
 
     Raises
     ------
@@ -642,37 +871,9 @@ def rollback(master: Any, *, on_event: EventHook | None = None,
     FlashError
         The board failed or refused a step.
     """
-    run = _Run(master, on_event, reconnect)
-    with run.step("state"):
-        ident = read_identification(master)
-        found = read_state(master, ident)
-    run.event("state", found.describe(), state=found.as_dict())
-    if found.interrupted and found.active_bank is not None:
-        target = found.active_bank
-        why = (f"undoing the interrupted attempt ({', '.join(found.interrupted)}): keeping "
-               f"bank {BANK_LETTER[target]}")
-    else:
-        if found.active_bank is None:
-            raise UsageError("rollback: the board runs its factory controller; no bank to "
-                             "roll back from")
-        target = found.inactive_bank
-        if not found.banks[target].valid:
-            raise UsageError(f"rollback: {found.banks[target].describe()}: nothing to roll "
-                             "back to")
-        why = f"switching back to bank {BANK_LETTER[target]}"
-    run.event("rollback", why, bank=target)
-    crc = found.banks[target].crc32 or 0
-    run.start_programming()
-    for bank, st in found.banks.items():
-        if bank != target and not st.erased and not st.valid:
-            seg = master.memory_map.segment(_SEGMENT[bank])
-            with run.step("erase"):
-                master.program_clear(seg.address, seg.size)
-            run.event("erase", f"torn bank {st.letter} erased", bank=bank)
-    run.write_boot_record(target, (found.boot_sequence or 0) + 1)
-    run.reset()
-    final = _expect_running(run, target, crc, ident)
-    run.event("done", f"board boots bank {BANK_LETTER[target]} (CRC 0x{crc:08X})",
-              bank=target, crc32=crc)
-    return FlashResult(bank=target, crc32=crc, verified=True, found=found, final=final,
-                       steps=run.steps, resumed="rollback")
+    run, ident, found = _begin(master, on_event, reconnect)
+    plan = plan_rollback(found)
+    result = FlashResult(bank=plan.bank, crc32=plan.crc32, verified=False, found=found,
+                         steps=run.steps, resumed=plan.resumed)
+    _Executor(run, result, ident).execute(plan)
+    return result
