@@ -9,7 +9,7 @@ handling:
   :class:`~protocol.master_core.RetryPolicy` (docs/protocol.md has its table); the Master
   carries the decision out: after a timeout it flushes stale packets and sends SYNCH, reading
   until the slave's ERR_CMD_SYNCH, which delimits everything older, then repeats the
-  command (at most ``retries`` times) only when the command is idempotent;
+  command (at most ``retries`` times) only when it is idempotent (the core's table);
 * ERR_CMD_BUSY ("command not executed") is repeated for up to t7 for any command.
 
 Idempotent, hence repeated: CONNECT, GET_STATUS, GET_COMM_MODE_INFO, GET_ID (with its
@@ -60,6 +60,7 @@ from protocol.master_core import (
     RetryPolicy,
     Scope,
     Step,
+    exchange_operation,
     max_checksum_block,
 )
 from protocol.memory_map import Item, MemoryMap
@@ -258,7 +259,6 @@ class Master:
     def _exchange(
         self,
         steps: tuple[Step, ...],
-        idempotent: bool,
         skip_first: bool = False,
         decode: Callable[[list[bytes]], Any] | None = None,
     ) -> Any:
@@ -271,8 +271,7 @@ class Master:
         """
         attempt = 0
         busy_since: float | None = None
-        op = Operation(steps[-1].command, Scope.EXCHANGE, idempotent,
-                       steps[0].command == Command.SET_MTA, self.core.connected)
+        op = exchange_operation(steps, self.core.connected)
         while True:
             try:
                 responses: list[bytes] = []
@@ -304,14 +303,11 @@ class Master:
         self,
         packet: bytes,
         timeout: str = "t1",
-        idempotent: bool = False,
         decode: Callable[[bytes], Any] | None = None,
     ) -> Any:
         """One command, one response; returns ``decode(response)`` or the response."""
         step = Step(Command(packet[0]), (packet,), 1, timeout)
-        return self._exchange(
-            (step,), idempotent, decode=lambda r: decode(r[0]) if decode else r[0]
-        )
+        return self._exchange((step,), decode=lambda r: decode(r[0]) if decode else r[0])
 
     def _require_connected(self) -> None:
         if not self.core.connected:
@@ -347,13 +343,12 @@ class Master:
             self._drain()
             try:
                 info = self._command(
-                    CONNECT.request.pack(mode=mode), "t1", True, self._decode_connect
+                    CONNECT.request.pack(mode=mode), "t1", self._decode_connect
                 )
                 self.core.on_connect(info)
                 if info.optional_info:
                     self.core.comm_mode = self._command(
                         GET_COMM_MODE_INFO.request.pack(),
-                        idempotent=True,
                         decode=decode_comm_mode_info,
                     )
                 self.get_status()
@@ -455,8 +450,7 @@ class Master:
     def get_status(self) -> SessionState:
         """GET_STATUS; also refreshes :attr:`protection`."""
         self._require_connected()
-        state = self._command(GET_STATUS.request.pack(), idempotent=True,
-                              decode=decode_status)
+        state = self._command(GET_STATUS.request.pack(), decode=decode_status)
         self.protection = state.protection
         return state
 
@@ -480,7 +474,7 @@ class Master:
                     n = min(block, info.length - len(data))
                     chunk = Chunk(0, n, (Step(Command.UPLOAD, (UPLOAD.request.pack(n=n),),
                                               -(-n // (self.core.max_cto - 1))),))
-                    data += self.core.upload_data(chunk, self._exchange(chunk.steps, False))
+                    data += self.core.upload_data(chunk, self._exchange(chunk.steps))
                 return bytes(data)
             except XcpError as exc:
                 if self.policy.decide(_GET_ID, exc, attempt) != Action.RETRY:
@@ -498,7 +492,6 @@ class Master:
     def _run_chunks(
         self,
         chunks: list[Chunk],
-        idempotent: bool,
         progress: Progress | None,
         total: int,
         collect: bool,
@@ -512,7 +505,7 @@ class Master:
             if collect:
                 result = self._upload_chunk(chunk, skip)
             else:
-                result = self._exchange(chunk.steps, idempotent, skip, None)
+                result = self._exchange(chunk.steps, skip)
             if chunk.steps[-1].command != Command.SHORT_UPLOAD:
                 mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
             if collect:
@@ -529,7 +522,7 @@ class Master:
         fails all its repeats ends the transfer with its error, so a dead link is reported
         after at most log2(block) levels of repeats, not one per packet."""
         try:
-            return self._exchange(chunk.steps, True, skip,
+            return self._exchange(chunk.steps, skip,
                                   lambda r: self.core.upload_data(chunk, r))
         except XcpError as exc:
             last = chunk.steps[-1]
@@ -556,8 +549,7 @@ class Master:
         """
         self._require_connected()
         try:
-            data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n,
-                                    True)
+            data = self._run_chunks(self.core.upload_chunks(address, n), progress, n, True)
             if not (verify and n > 0):
                 return data
             self._verify(address, data)
@@ -592,7 +584,7 @@ class Master:
             length = min(size, n - start)
             try:
                 part = b"".join(
-                    self._exchange(chunk.steps, True, False,
+                    self._exchange(chunk.steps, False,
                                    lambda r, c=chunk: self.core.upload_data(c, r))
                     for chunk in self.core.upload_chunks(address + start, length))
                 self._verify(address + start, part)
@@ -630,7 +622,7 @@ class Master:
         attempt = 0
         while True:
             chunks = self.core.download_chunks(address, data)
-            self._run_chunks(chunks, True, progress, len(data), False)
+            self._run_chunks(chunks, progress, len(data), False)
             if not (verify and bulk):
                 return
             try:
@@ -647,7 +639,7 @@ class Master:
         """BUILD_CHECKSUM over ``n`` bytes from ``address``: (checksum type, value)."""
         self._require_connected()
         (chunk,) = self.core.checksum_chunks(address, n, max(n, 1))
-        return self._exchange(chunk.steps, True, decode=lambda r: decode_checksum(r[0]))
+        return self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
         start = 0
@@ -655,9 +647,7 @@ class Master:
             length = min(self.checksum_block, len(data) - start)
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
             try:
-                kind, value = self._exchange(
-                    chunk.steps, True, decode=lambda r: decode_checksum(r[0])
-                )
+                kind, value = self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
             except XcpError as exc:
                 op = Operation(Command.BUILD_CHECKSUM, Scope.CHECKSUM, length=length)
                 if self.policy.decide(op, exc, 0) != Action.SHRINK:
@@ -742,7 +732,7 @@ class Master:
         """SET_CAL_PAGE: select ``page`` of ``segment`` for ``mode`` (CalPageMode bits)."""
         self._require_connected()
         packet = SET_CAL_PAGE.request.pack(mode=mode, segment=segment, page=page)
-        self._command(packet, idempotent=True)
+        self._command(packet)
 
     def get_cal_page(self, mode: int, segment: int) -> int:
         """GET_CAL_PAGE: the page of ``segment`` active for ``mode`` (ECU or XCP)."""
@@ -750,7 +740,7 @@ class Master:
         if CalPageMode(mode) not in (CalPageMode.ECU, CalPageMode.XCP):
             raise XcpArgumentError("GET_CAL_PAGE mode must be ECU or XCP access")
         packet = GET_CAL_PAGE.request.pack(mode=mode, segment=segment)
-        return self._command(packet, idempotent=True, decode=decode_cal_page)
+        return self._command(packet, decode=decode_cal_page)
 
     def copy_cal_page(
         self, source_segment: int, source_page: int, dest_segment: int, dest_page: int
@@ -760,7 +750,7 @@ class Master:
         packet = COPY_CAL_PAGE.request.pack(
             source_segment=source_segment, source_page=source_page, dest_segment=dest_segment,
             dest_page=dest_page)
-        self._command(packet, idempotent=True)
+        self._command(packet)
 
     # -- programming -----------------------------------------------------------------------
     def program_start(self) -> PgmInfo:
@@ -779,7 +769,7 @@ class Master:
             Step(Command.SET_MTA, (SET_MTA.request.pack(address=address),), 1),
             Step(Command.PROGRAM_CLEAR, (PROGRAM_CLEAR.request.pack(length=length),), 1, "t4"),
         )
-        self._exchange(steps, idempotent=False)
+        self._exchange(steps)
 
     def program(
         self,
@@ -792,7 +782,7 @@ class Master:
         self._require_connected()
         data = bytes(data)
         chunks = self.core.program_chunks(address, data)
-        self._run_chunks(chunks, False, progress, len(data), False)
+        self._run_chunks(chunks, progress, len(data), False)
         self._command(PROGRAM.request.pack(n=0), "t5")  # end of the memory segment
         if verify:
             self._verify(address, data)

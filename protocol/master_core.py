@@ -52,7 +52,8 @@ from protocol.packets import (
     response_payload,
 )
 
-__all__ = ["Step", "Chunk", "MasterCore", "Action", "Scope", "Operation", "RetryPolicy"]
+__all__ = ["Step", "Chunk", "MasterCore", "Action", "Scope", "Operation", "RetryPolicy",
+           "IDEMPOTENT", "IDEMPOTENT_FROM_MTA", "exchange_operation"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,27 @@ class Operation:
     packets: int = 1
     verified: bool = True
     length: int = 0
+
+
+#: Commands an exchange may repeat as they are: no side effect, or one a repeat redoes
+#: identically (a page selection, a short download to its own address).
+IDEMPOTENT = frozenset({
+    Command.CONNECT, Command.GET_STATUS, Command.GET_COMM_MODE_INFO, Command.SHORT_UPLOAD,
+    Command.SHORT_DOWNLOAD, Command.SET_CAL_PAGE, Command.GET_CAL_PAGE, Command.COPY_CAL_PAGE})
+#: Commands an exchange may repeat when it starts with its own SET_MTA (the repeat starts at
+#: the same address). Not the PGM commands: flash is programmed once per erase; not GET_ID's
+#: uploads, which follow the MTA GET_ID set (its whole sequence is repeated instead).
+IDEMPOTENT_FROM_MTA = frozenset({
+    Command.UPLOAD, Command.DOWNLOAD, Command.DOWNLOAD_MAX, Command.BUILD_CHECKSUM})
+
+
+def exchange_operation(steps: tuple[Step, ...], connected: bool) -> Operation:
+    """The :class:`Operation` of an exchange of ``steps``: its last command, and whether it
+    may be repeated (:data:`IDEMPOTENT`, :data:`IDEMPOTENT_FROM_MTA`)."""
+    last = steps[-1].command
+    mta = steps[0].command == Command.SET_MTA
+    repeatable = last in IDEMPOTENT or (mta and last in IDEMPOTENT_FROM_MTA)
+    return Operation(last, Scope.EXCHANGE, repeatable, mta, connected)
 
 
 # Refusals after which repeating an idempotent exchange can succeed: a frame of a block was

@@ -14,7 +14,14 @@ from protocol.errors import (
     XcpVerifyError,
 )
 from protocol.master import Master, Timeouts
-from protocol.master_core import Action, Operation, RetryPolicy, Scope
+from protocol.master_core import (
+    Action,
+    Operation,
+    RetryPolicy,
+    Scope,
+    Step,
+    exchange_operation,
+)
 from protocol.packets import CHECKSUM_LIMIT_ERROR
 
 POLICY = RetryPolicy(retries=2, careful_attempts=8, busy_limit_s=2.0)
@@ -36,6 +43,32 @@ BEFORE_CONNECT = Operation(Command.CONNECT, Scope.EXCHANGE, idempotent=True, con
 
 def decisions(op: Operation, error: XcpError, attempts: int = 4) -> list[Action]:
     return [POLICY.decide(op, error, attempt) for attempt in range(attempts)]
+
+
+def exchange(*commands: Command) -> Operation:
+    return exchange_operation(tuple(Step(c, (bytes([c]),), 1) for c in commands), True)
+
+
+@pytest.mark.parametrize("commands, repeatable", [
+    ((Command.SET_MTA, Command.UPLOAD), True),
+    ((Command.SET_MTA, Command.DOWNLOAD), True),
+    ((Command.SET_MTA, Command.DOWNLOAD_MAX, Command.DOWNLOAD), True),
+    ((Command.SET_MTA, Command.BUILD_CHECKSUM), True),
+    ((Command.SHORT_UPLOAD,), True),
+    ((Command.SET_CAL_PAGE,), True),
+    ((Command.UPLOAD,), False),                      # GET_ID's upload: no MTA of its own
+    ((Command.SET_MTA, Command.PROGRAM), False),      # flash is programmed once per erase
+    ((Command.SET_MTA, Command.PROGRAM_CLEAR), False),
+    ((Command.GET_SEED,), False),
+    ((Command.UNLOCK,), False),
+    ((Command.PROGRAM_START,), False),
+    ((Command.USER_CMD,), False),
+    ((Command.DISCONNECT,), False),
+])
+def test_which_exchanges_may_be_repeated(commands, repeatable):
+    op = exchange(*commands)
+    assert op.idempotent == repeatable and op.command == commands[-1]
+    assert (POLICY.decide(op, TIMEOUT, 0) == Action.RESYNC_RETRY) == repeatable
 
 
 def test_a_timeout_resynchronizes_and_repeats_an_idempotent_exchange_twice():
