@@ -30,7 +30,7 @@ import logging
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from protocol.constants import (
@@ -184,15 +184,33 @@ class Master:
         self.transport = transport
         self.memory_map = memory_map
         self.key_function = key_function or default_key_function
+        self.policy = RetryPolicy(retries, self.CAREFUL_ATTEMPTS)
         self.timeouts = timeouts or Timeouts()
-        self.retries = retries
-        self.policy = RetryPolicy(retries, self.CAREFUL_ATTEMPTS, self.timeouts.t7)
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
         self.stats = {
             "timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0, "stray": 0
         }
+
+    @property
+    def timeouts(self) -> Timeouts:
+        """The response timeouts; setting them also sets the policy's busy limit (t7)."""
+        return self._timeouts
+
+    @timeouts.setter
+    def timeouts(self, value: Timeouts) -> None:
+        self._timeouts = value
+        self.policy = replace(self.policy, busy_limit_s=value.t7)
+
+    @property
+    def retries(self) -> int:
+        """How many times an idempotent exchange (or a sequence) is repeated."""
+        return self.policy.retries
+
+    @retries.setter
+    def retries(self, value: int) -> None:
+        self.policy = replace(self.policy, retries=value)
 
     # -- low level -------------------------------------------------------------------------
     def _send_step(self, step: Step) -> list[bytes]:

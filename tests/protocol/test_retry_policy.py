@@ -206,3 +206,6 @@ def test_the_master_only_carries_the_policy_out():
     with pytest.raises(XcpTimeoutError):
         master.connect()
     assert [p[0] for p in transport.sent] == [Command.CONNECT]
+    # new timeouts bring their t7 to the policy (how long a busy slave is waited out)
+    master.timeouts = Timeouts(t1=0.001, t7=0.5)
+    assert master.policy == RetryPolicy(retries=0, busy_limit_s=0.5)
