@@ -1,4 +1,4 @@
-"""`fineseek run`: the whole data flow of a run (docs/run.md) as bench steps.
+"""`fineseek run`: the whole data flow of a run (docs/run.md, "The steps of a run") as bench steps.
 
 identify -> read the board's controller -> loop gain adjustment -> disturbance captures on
 several disks at every speed -> estimation -> reference profile -> L_min, weight fit, robust

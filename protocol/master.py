@@ -5,9 +5,11 @@
 handling:
 
 * every response is awaited for the timeout of its command (:class:`Timeouts`);
-* after a timeout the master flushes stale packets and sends SYNCH, reading until the
-  slave's ERR_CMD_SYNCH, which delimits everything older; then it repeats the command (at
-  most ``retries`` times) only when the command is idempotent;
+* what to do after a failure is decided by the sans-IO
+  :class:`~protocol.master_core.RetryPolicy` (docs/protocol.md has its table); the Master
+  carries the decision out: after a timeout it flushes stale packets and sends SYNCH, reading
+  until the slave's ERR_CMD_SYNCH, which delimits everything older, then repeats the
+  command (at most ``retries`` times) only when it is idempotent (the core's table);
 * ERR_CMD_BUSY ("command not executed") is repeated for up to t7 for any command.
 
 Idempotent, hence repeated: CONNECT, GET_STATUS, GET_COMM_MODE_INFO, GET_ID (with its
@@ -28,10 +30,8 @@ import logging
 import time
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
-
-import numpy as np
 
 from protocol.constants import (
     PID_ERROR,
@@ -52,8 +52,37 @@ from protocol.errors import (
     XcpTimeoutError,
     XcpVerifyError,
 )
-from protocol.master_core import Chunk, MasterCore, Step
+from protocol.master_core import (
+    Action,
+    Chunk,
+    MasterCore,
+    Operation,
+    RetryPolicy,
+    Scope,
+    Step,
+    exchange_operation,
+    max_checksum_block,
+)
+from protocol.memory_map import Item, MemoryMap
 from protocol.packets import (
+    CONNECT,
+    COPY_CAL_PAGE,
+    DISCONNECT,
+    GET_CAL_PAGE,
+    GET_COMM_MODE_INFO,
+    GET_ID,
+    GET_SEED,
+    GET_STATUS,
+    PROGRAM,
+    PROGRAM_CLEAR,
+    PROGRAM_RESET,
+    PROGRAM_START,
+    SET_CAL_PAGE,
+    SET_MTA,
+    SYNCH,
+    SYNCH_ANSWER,
+    UPLOAD,
+    USER_CMD,
     CommModeInfo,
     ConnectInfo,
     PgmInfo,
@@ -67,9 +96,6 @@ from protocol.packets import (
     decode_seed,
     decode_status,
     decode_unlock,
-    encode,
-    encode_program_clear,
-    encode_set_mta,
     is_async,
     response_payload,
 )
@@ -83,15 +109,9 @@ log = logging.getLogger(__name__)
 #: ``progress(done_bytes, total_bytes)``
 Progress = Callable[[int, int], None]
 
-# Error codes after which repeating an idempotent exchange can succeed: a frame of a block
-# was lost or duplicated (sequence), or arrived truncated (syntax).
-_TRANSIENT = {ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX}
-_KNOWN_CODES = {int(c) for c in ErrorCode}
-# Answers no repeat can change: the request itself is refused (or the board stays busy).
-_PERMANENT = {ErrorCode.ERR_CMD_BUSY, ErrorCode.ERR_CMD_UNKNOWN, ErrorCode.ERR_ACCESS_DENIED,
-              ErrorCode.ERR_ACCESS_LOCKED, ErrorCode.ERR_WRITE_PROTECTED,
-              ErrorCode.ERR_PAGE_NOT_VALID, ErrorCode.ERR_MODE_NOT_VALID,
-              ErrorCode.ERR_SEGMENT_NOT_VALID, ErrorCode.ERR_PGM_ACTIVE}
+_CONNECT = Operation(Command.CONNECT, Scope.SEQUENCE, connected=False)
+_GET_ID = Operation(Command.GET_ID, Scope.SEQUENCE)
+_DOWNLOAD = Operation(Command.DOWNLOAD, Scope.DOWNLOAD)
 
 
 @dataclass(frozen=True)
@@ -136,9 +156,8 @@ class Master:
     transport : Transport
         The master end of a link (:class:`~protocol.can_transport.CanTransport`,
         :class:`~protocol.sxi.SerialTransport`).
-    memory_map : object, optional
-        Provides ``item(name)`` with ``name, address, dtype, count, unit, minimum, maximum,
-        access, page, description``; needed by :meth:`read` and :meth:`write`.
+    memory_map : protocol.memory_map.MemoryMap, optional
+        The board's items by name; needed by :meth:`read` and :meth:`write`.
     key_function : callable, optional
         ``(resource, seed) -> key`` (default :data:`protocol.seed_key.default_key_function`).
     timeouts : Timeouts, optional
@@ -157,24 +176,41 @@ class Master:
     def __init__(
         self,
         transport: Transport,
-        memory_map: Any = None,
+        memory_map: MemoryMap | None = None,
         key_function: KeyFunction | None = None,
         timeouts: Timeouts | None = None,
         retries: int = 2,
     ) -> None:
-        if retries < 0:
-            raise XcpArgumentError(f"retries must be >= 0, got {retries}")
         self.transport = transport
         self.memory_map = memory_map
         self.key_function = key_function or default_key_function
+        self.policy = RetryPolicy(retries, self.CAREFUL_ATTEMPTS)
         self.timeouts = timeouts or Timeouts()
-        self.retries = retries
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
         self.stats = {
             "timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0, "stray": 0
         }
+
+    @property
+    def timeouts(self) -> Timeouts:
+        """The response timeouts; setting them also sets the policy's busy limit (t7)."""
+        return self._timeouts
+
+    @timeouts.setter
+    def timeouts(self, value: Timeouts) -> None:
+        self._timeouts = value
+        self.policy = replace(self.policy, busy_limit_s=value.t7)
+
+    @property
+    def retries(self) -> int:
+        """How many times an idempotent exchange (or a sequence) is repeated."""
+        return self.policy.retries
+
+    @retries.setter
+    def retries(self, value: int) -> None:
+        self.policy = replace(self.policy, retries=value)
 
     # -- low level -------------------------------------------------------------------------
     def _send_step(self, step: Step) -> list[bytes]:
@@ -227,13 +263,13 @@ class Master:
         dropped = self.transport.flush()
         for _ in range(self.SYNCH_ATTEMPTS):
             log.debug("-> SYNCH (recovery, %d stale packets dropped)", dropped)
-            self.transport.send(encode(Command.SYNCH))
+            self.transport.send(SYNCH.request.pack())
             deadline = time.monotonic() + self.timeouts.t1
             while (remaining := deadline - time.monotonic()) > 0:
                 packet = self.transport.receive(remaining)
                 if packet is None:
                     break
-                if packet[:2] == bytes([PID_ERROR, ErrorCode.ERR_CMD_SYNCH]):
+                if packet[:2] == SYNCH_ANSWER:
                     return
                 dropped += 1
         raise XcpLinkLostError("the slave does not answer SYNCH: link lost or slave disconnected")
@@ -241,77 +277,55 @@ class Master:
     def _exchange(
         self,
         steps: tuple[Step, ...],
-        idempotent: bool,
         skip_first: bool = False,
         decode: Callable[[list[bytes]], Any] | None = None,
     ) -> Any:
         """Run ``steps`` and return ``decode(responses of the last step)`` (or the responses).
 
-        After a timeout, a malformed response (``decode`` raising XcpPacketError: a stale
-        or truncated packet) or a transient error, the whole exchange is repeated if
-        ``idempotent``. ``skip_first`` leaves out the first step on the first attempt only
-        (a SET_MTA to where the MTA already points).
+        A failure (a timeout, a malformed response -- ``decode`` raising XcpPacketError: a
+        stale or truncated packet --, a refusal) goes to :attr:`policy`, and the exchange is
+        repeated, resynchronized or given up as it decides. ``skip_first`` leaves out the
+        first step on the first attempt only (a SET_MTA to where the MTA already points).
         """
         attempt = 0
-        busy_until: float | None = None
+        busy_since: float | None = None
+        op = exchange_operation(steps, self.core.connected)
         while True:
             try:
                 responses: list[bytes] = []
                 for step in steps[1:] if (skip_first and attempt == 0) else steps:
                     responses = self._send_step(step)
                 return decode(responses) if decode is not None else responses
-            except XcpResponseError as exc:
-                if exc.code == ErrorCode.ERR_CMD_BUSY:
-                    now = time.monotonic()
-                    busy_until = busy_until or now + self.timeouts.t7
-                    if now < busy_until:
-                        time.sleep(min(0.01, busy_until - now))
-                        continue
+            except XcpError as exc:
+                busy = isinstance(exc, XcpResponseError) and exc.code == ErrorCode.ERR_CMD_BUSY
+                now = time.monotonic()
+                if busy and busy_since is None:
+                    busy_since = now
+                waited = now - busy_since if busy and busy_since is not None else 0.0
+                action = self.policy.decide(op, exc, attempt, waited)
+                if action == Action.WAIT_RETRY:
+                    time.sleep(min(0.01, self.policy.busy_limit_s - waited))
+                    continue
+                if action in (Action.RESYNC_RETRY, Action.RESYNC_GIVE_UP):
+                    self._recover()
+                if action not in (Action.RETRY, Action.RESYNC_RETRY):
                     raise
-                transient = (
-                    exc.code in _TRANSIENT
-                    # an error code the standard does not define: a damaged (padded) frame
-                    or exc.code not in _KNOWN_CODES
-                    # the answer to an earlier SYNCH (recovery), delayed or duplicated
-                    or (exc.code == ErrorCode.ERR_CMD_SYNCH
-                        and steps[-1].command != Command.SYNCH)
-                    # the SET_MTA this exchange starts with may have been cut short or lost,
-                    # leaving the slave's MTA elsewhere; the repeat sends it again
-                    or (exc.code == ErrorCode.ERR_OUT_OF_RANGE
-                        and steps[0].command == Command.SET_MTA))
-                if not (idempotent and transient and attempt < self.retries):
-                    raise
-                reason: XcpError = exc
-            except (XcpTimeoutError, XcpPacketError) as exc:
-                if not self.core.connected:  # no SYNCH before CONNECT: just repeat
-                    if idempotent and attempt < self.retries:
-                        attempt += 1
-                        self.stats["repeats"] += 1
-                        self.transport.flush()
-                        continue
-                    raise
-                self._recover()
-                if not (idempotent and attempt < self.retries):
-                    raise
-                reason = exc
-            attempt += 1
-            self.stats["repeats"] += 1
-            log.warning("repeating %s after: %s", steps[-1].command.name, reason)
-            if isinstance(reason, XcpResponseError):
-                self._recover()
+                attempt += 1
+                self.stats["repeats"] += 1
+                if action == Action.RETRY:
+                    self.transport.flush()
+                else:
+                    log.warning("repeating %s after: %s", steps[-1].command.name, exc)
 
     def _command(
         self,
         packet: bytes,
         timeout: str = "t1",
-        idempotent: bool = False,
         decode: Callable[[bytes], Any] | None = None,
     ) -> Any:
         """One command, one response; returns ``decode(response)`` or the response."""
         step = Step(Command(packet[0]), (packet,), 1, timeout)
-        return self._exchange(
-            (step,), idempotent, decode=lambda r: decode(r[0]) if decode else r[0]
-        )
+        return self._exchange((step,), decode=lambda r: decode(r[0]) if decode else r[0])
 
     def _require_connected(self) -> None:
         if not self.core.connected:
@@ -347,19 +361,18 @@ class Master:
             self._drain()
             try:
                 info = self._command(
-                    encode(Command.CONNECT, mode), "t1", True, self._decode_connect
+                    CONNECT.request.pack(mode=mode), "t1", self._decode_connect
                 )
                 self.core.on_connect(info)
                 if info.optional_info:
                     self.core.comm_mode = self._command(
-                        encode(Command.GET_COMM_MODE_INFO),
-                        idempotent=True,
+                        GET_COMM_MODE_INFO.request.pack(),
                         decode=decode_comm_mode_info,
                     )
                 self.get_status()
                 break
-            except XcpPacketError as exc:
-                if attempt >= self.retries:
+            except XcpError as exc:
+                if self.policy.decide(_CONNECT, exc, attempt) != Action.RETRY:
                     self.core.on_disconnect()
                     raise
                 attempt += 1
@@ -380,7 +393,7 @@ class Master:
         if not self.core.connected:
             return
         try:
-            self._command(encode(Command.DISCONNECT))
+            self._command(DISCONNECT.request.pack())
         except XcpTimeoutError:
             log.warning("no answer to DISCONNECT; taking the session as ended")
         finally:
@@ -455,7 +468,7 @@ class Master:
     def get_status(self) -> SessionState:
         """GET_STATUS; also refreshes :attr:`protection`."""
         self._require_connected()
-        state = self._command(encode(Command.GET_STATUS), idempotent=True, decode=decode_status)
+        state = self._command(GET_STATUS.request.pack(), decode=decode_status)
         self.protection = state.protection
         return state
 
@@ -470,19 +483,19 @@ class Master:
         attempt = 0
         while True:
             try:
-                info = decode_get_id(self._command(encode(Command.GET_ID, id_type)))
+                info = decode_get_id(self._command(GET_ID.request.pack(id_type=id_type)))
                 if info.in_response or info.length == 0:
                     return info.data
                 data = bytearray()
                 block = self.core.upload_block_size()
                 while len(data) < info.length:
                     n = min(block, info.length - len(data))
-                    chunk = Chunk(0, n, (Step(Command.UPLOAD, (encode(Command.UPLOAD, n),),
+                    chunk = Chunk(0, n, (Step(Command.UPLOAD, (UPLOAD.request.pack(n=n),),
                                               -(-n // (self.core.max_cto - 1))),))
-                    data += self.core.upload_data(chunk, self._exchange(chunk.steps, False))
+                    data += self.core.upload_data(chunk, self._exchange(chunk.steps))
                 return bytes(data)
-            except (XcpTimeoutError, XcpPacketError):
-                if attempt >= self.retries:
+            except XcpError as exc:
+                if self.policy.decide(_GET_ID, exc, attempt) != Action.RETRY:
                     raise
                 attempt += 1
                 self.stats["repeats"] += 1
@@ -490,14 +503,13 @@ class Master:
     def user_cmd(self, sub_command: int, payload: bytes = b"") -> bytes:
         """USER_CMD ``sub_command`` with ``payload``; returns the response after the PID."""
         self._require_connected()
-        packet = encode(Command.USER_CMD, sub_command, data=payload)
-        return response_payload(self._command(packet), Command.USER_CMD)
+        packet = USER_CMD.request.pack(sub_command=sub_command, data=payload)
+        return self._command(packet, decode=lambda r: USER_CMD.response.unpack(r).data)
 
     # -- memory ----------------------------------------------------------------------------
     def _run_chunks(
         self,
         chunks: list[Chunk],
-        idempotent: bool,
         progress: Progress | None,
         total: int,
         collect: bool,
@@ -511,7 +523,7 @@ class Master:
             if collect:
                 result = self._upload_chunk(chunk, skip)
             else:
-                result = self._exchange(chunk.steps, idempotent, skip, None)
+                result = self._exchange(chunk.steps, skip)
             if chunk.steps[-1].command != Command.SHORT_UPLOAD:
                 mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
             if collect:
@@ -528,15 +540,15 @@ class Master:
         fails all its repeats ends the transfer with its error, so a dead link is reported
         after at most log2(block) levels of repeats, not one per packet."""
         try:
-            return self._exchange(chunk.steps, True, skip,
+            return self._exchange(chunk.steps, skip,
                                   lambda r: self.core.upload_data(chunk, r))
-        except (XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if isinstance(exc, XcpLinkLostError) or (
-                    isinstance(exc, XcpResponseError) and exc.code not in _TRANSIENT):
+        except XcpError as exc:
+            last = chunk.steps[-1]
+            op = Operation(last.command, Scope.UPLOAD_BLOCK, connected=self.core.connected,
+                           packets=last.responses if last.command == Command.UPLOAD else 1)
+            if self.policy.decide(op, exc, 0) != Action.SPLIT:
                 raise
             halves = self.core.split_upload(chunk)
-            if not halves or not self.core.connected:
-                raise
             self.stats["splits"] = self.stats.get("splits", 0) + 1
             log.warning("upload block 0x%08X+%d failed (%s); retrying it in halves",
                         chunk.address, chunk.length, exc)
@@ -555,16 +567,15 @@ class Master:
         """
         self._require_connected()
         try:
-            data = self._run_chunks(self.core.upload_chunks(address, n), True, progress, n,
-                                    True)
+            data = self._run_chunks(self.core.upload_chunks(address, n), progress, n, True)
             if not (verify and n > 0):
                 return data
             self._verify(address, data)
             return data
-        except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
-            if not (verify and n > 0) or not self.core.connected or isinstance(
-                    exc, XcpLinkLostError) or (
-                    isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+        except XcpError as exc:
+            op = Operation(Command.UPLOAD, Scope.UPLOAD, connected=self.core.connected,
+                           verified=verify and n > 0)
+            if self.policy.decide(op, exc, 0) != Action.CAREFUL:
                 raise
             log.warning("upload 0x%08X+%d failed (%s); repeating it block by block",
                         address, n, exc)
@@ -591,15 +602,14 @@ class Master:
             length = min(size, n - start)
             try:
                 part = b"".join(
-                    self._exchange(chunk.steps, True, False,
+                    self._exchange(chunk.steps, False,
                                    lambda r, c=chunk: self.core.upload_data(c, r))
                     for chunk in self.core.upload_chunks(address + start, length))
                 self._verify(address + start, part)
-            except (XcpVerifyError, XcpTimeoutError, XcpPacketError, XcpResponseError) as exc:
+            except XcpError as exc:
                 failures += 1
-                if failures >= self.CAREFUL_ATTEMPTS or not self.core.connected or isinstance(
-                        exc, XcpLinkLostError) or (
-                        isinstance(exc, XcpResponseError) and exc.code in _PERMANENT):
+                op = Operation(Command.UPLOAD, Scope.CAREFUL_BLOCK, connected=self.core.connected)
+                if self.policy.decide(op, exc, failures) != Action.RETRY:
                     raise
                 log.debug("careful upload 0x%08X+%d: %s", address + start, length, exc)
                 continue
@@ -627,17 +637,19 @@ class Master:
         self._require_connected()
         data = bytes(data)
         bulk = len(data) > 0
-        for attempt in range(2):
+        attempt = 0
+        while True:
             chunks = self.core.download_chunks(address, data)
-            self._run_chunks(chunks, True, progress, len(data), False)
+            self._run_chunks(chunks, progress, len(data), False)
             if not (verify and bulk):
                 return
             try:
                 self._verify(address, data)
                 return
-            except XcpVerifyError:
-                if attempt:
+            except XcpError as exc:
+                if self.policy.decide(_DOWNLOAD, exc, attempt) != Action.RETRY:
                     raise
+                attempt += 1
                 log.warning("download 0x%08X+%d failed verification; repeating", address,
                             len(data))
 
@@ -645,7 +657,7 @@ class Master:
         """BUILD_CHECKSUM over ``n`` bytes from ``address``: (checksum type, value)."""
         self._require_connected()
         (chunk,) = self.core.checksum_chunks(address, n, max(n, 1))
-        return self._exchange(chunk.steps, True, decode=lambda r: decode_checksum(r[0]))
+        return self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
         start = 0
@@ -653,16 +665,13 @@ class Master:
             length = min(self.checksum_block, len(data) - start)
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
             try:
-                kind, value = self._exchange(
-                    chunk.steps, True, decode=lambda r: decode_checksum(r[0])
-                )
-            except XcpResponseError as exc:
-                if exc.code == ErrorCode.ERR_OUT_OF_RANGE and len(exc.payload) >= 6:
-                    limit = int.from_bytes(exc.payload[2:6], "little")
-                    if 0 < limit < length:
-                        self.checksum_block = limit
-                        continue
-                raise
+                kind, value = self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
+            except XcpError as exc:
+                op = Operation(Command.BUILD_CHECKSUM, Scope.CHECKSUM, length=length)
+                if self.policy.decide(op, exc, 0) != Action.SHRINK:
+                    raise
+                self.checksum_block = max_checksum_block(exc) or length
+                continue
             if kind != ChecksumType.XCP_CRC_32:
                 raise XcpVerifyError(
                     f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"
@@ -700,14 +709,15 @@ class Master:
         self._require_connected()
         resource = Resource(resource)
         remaining, seed = decode_seed(
-            self._command(encode(Command.GET_SEED, 0, int(resource)))
+            self._command(GET_SEED.request.pack(mode=0, resource=resource))
         )
         if remaining == 0:
             log.info("%s is not protected", resource.name)
             return self.protection
         seed_bytes = bytearray(seed[:remaining])
         while len(seed_bytes) < remaining:
-            left, part = decode_seed(self._command(encode(Command.GET_SEED, 1, int(resource))))
+            left, part = decode_seed(
+                self._command(GET_SEED.request.pack(mode=1, resource=resource)))
             if left != remaining - len(seed_bytes) or not part:
                 raise XcpPacketError("GET_SEED continuation out of sequence")
             seed_bytes += part[:left]
@@ -739,31 +749,32 @@ class Master:
     def set_cal_page(self, mode: int, segment: int, page: int) -> None:
         """SET_CAL_PAGE: select ``page`` of ``segment`` for ``mode`` (CalPageMode bits)."""
         self._require_connected()
-        self._command(encode(Command.SET_CAL_PAGE, int(mode), segment, page), idempotent=True)
+        packet = SET_CAL_PAGE.request.pack(mode=mode, segment=segment, page=page)
+        self._command(packet)
 
     def get_cal_page(self, mode: int, segment: int) -> int:
         """GET_CAL_PAGE: the page of ``segment`` active for ``mode`` (ECU or XCP)."""
         self._require_connected()
         if CalPageMode(mode) not in (CalPageMode.ECU, CalPageMode.XCP):
             raise XcpArgumentError("GET_CAL_PAGE mode must be ECU or XCP access")
-        packet = encode(Command.GET_CAL_PAGE, int(mode), segment)
-        return self._command(packet, idempotent=True, decode=decode_cal_page)
+        packet = GET_CAL_PAGE.request.pack(mode=mode, segment=segment)
+        return self._command(packet, decode=decode_cal_page)
 
     def copy_cal_page(
         self, source_segment: int, source_page: int, dest_segment: int, dest_page: int
     ) -> None:
         """COPY_CAL_PAGE from (segment, page) to (segment, page)."""
         self._require_connected()
-        packet = encode(
-            Command.COPY_CAL_PAGE, source_segment, source_page, dest_segment, dest_page
-        )
-        self._command(packet, idempotent=True)
+        packet = COPY_CAL_PAGE.request.pack(
+            source_segment=source_segment, source_page=source_page, dest_segment=dest_segment,
+            dest_page=dest_page)
+        self._command(packet)
 
     # -- programming -----------------------------------------------------------------------
     def program_start(self) -> PgmInfo:
         """PROGRAM_START (t3); needs PGM unlocked."""
         self._require_connected()
-        info = decode_program_start(self._command(encode(Command.PROGRAM_START), "t3"))
+        info = decode_program_start(self._command(PROGRAM_START.request.pack(), "t3"))
         self.core.pgm = info
         return info
 
@@ -773,10 +784,10 @@ class Master:
         if self.core.pgm is None:
             raise XcpError("programming not started: call program_start() first")
         steps = (
-            Step(Command.SET_MTA, (encode_set_mta(address),), 1),
-            Step(Command.PROGRAM_CLEAR, (encode_program_clear(length),), 1, "t4"),
+            Step(Command.SET_MTA, (SET_MTA.request.pack(address=address),), 1),
+            Step(Command.PROGRAM_CLEAR, (PROGRAM_CLEAR.request.pack(length=length),), 1, "t4"),
         )
-        self._exchange(steps, idempotent=False)
+        self._exchange(steps)
 
     def program(
         self,
@@ -789,8 +800,8 @@ class Master:
         self._require_connected()
         data = bytes(data)
         chunks = self.core.program_chunks(address, data)
-        self._run_chunks(chunks, False, progress, len(data), False)
-        self._command(encode(Command.PROGRAM, 0), "t5")
+        self._run_chunks(chunks, progress, len(data), False)
+        self._command(PROGRAM.request.pack(n=0), "t5")  # end of the memory segment
         if verify:
             self._verify(address, data)
 
@@ -798,7 +809,7 @@ class Master:
         """PROGRAM_RESET (t7): the slave reboots and the session ends (answer optional)."""
         self._require_connected()
         try:
-            self._send_step(Step(Command.PROGRAM_RESET, (encode(Command.PROGRAM_RESET),), 1,
+            self._send_step(Step(Command.PROGRAM_RESET, (PROGRAM_RESET.request.pack(),), 1,
                                  "t7"))
         except XcpTimeoutError:
             log.info("no answer to PROGRAM_RESET (optional in the standard)")
@@ -806,19 +817,24 @@ class Master:
             self.core.on_disconnect()
 
     # -- by name ---------------------------------------------------------------------------
-    def item(self, name: str) -> Any:
-        """The memory-map item called ``name``."""
+    def item(self, name: str) -> Item:
+        """The memory-map item called ``name``.
+
+        Raises
+        ------
+        XcpArgumentError
+            This Master has no memory map.
+        MemoryMapError
+            The map has no such item.
+        """
         if self.memory_map is None:
             raise XcpArgumentError("no memory map given to this Master: cannot address by name")
-        try:
-            return self.memory_map.item(name)
-        except KeyError:
-            raise XcpArgumentError(f"no item {name!r} in the memory map") from None
+        return self.memory_map.item(name)
 
     def read(self, name: str) -> Any:
         """Read item ``name``: a Python scalar (count 1), a numpy array, or a str."""
         item = self.item(name)
-        return _decode_item(item, self.upload(item.address, _item_end(item) - item.address))
+        return item.decode(self.upload(item.address, item.size))
 
     def read_many(self, names: list[str], max_span: int = 4096) -> dict[str, Any]:
         """Read several items with one verified upload of the span that covers them.
@@ -829,17 +845,16 @@ class Master:
         """
         items = sorted((self.item(name) for name in names), key=lambda i: i.address)
         values: dict[str, Any] = {}
-        group: list[Any] = []
+        group: list[Item] = []
 
         def flush_group() -> None:
             start = group[0].address
-            end = max(_item_end(i) for i in group)
-            raw = self.upload(start, end - start)
+            raw = self.upload(start, max(i.end for i in group) - start)
             for it in group:
-                values[it.name] = _decode_item(it, raw[it.address - start : _item_end(it) - start])
+                values[it.name] = it.decode(raw[it.address - start : it.end - start])
 
         for it in items:
-            if group and _item_end(it) - group[0].address > max_span:
+            if group and it.end - group[0].address > max_span:
                 flush_group()
                 group = []
             group.append(it)
@@ -849,58 +864,20 @@ class Master:
 
     def write(self, name: str, value: Any, verify: bool = True) -> None:
         """Write ``value`` (in the item's unit) to item ``name`` after checking access,
-        shape, type and limits here, before anything goes on the wire.
+        shape, type and limits here (:meth:`protocol.memory_map.Item.encode`), before
+        anything goes on the wire.
 
         ``verify=False`` skips the BUILD_CHECKSUM read-back, for command registers whose
         content changes as soon as they are written.
+
+        Raises
+        ------
+        XcpArgumentError
+            The item is read-only.
+        MemoryMapError
+            The value does not fit the item (the message names it).
         """
         item = self.item(name)
         if item.access != "RW":
             raise XcpArgumentError(f"{name} is read-only (access {item.access!r})")
-        self.download(item.address, encode_item_value(item, value), verify=verify)
-
-
-def _item_end(item: Any) -> int:
-    return int(item.address) + np.dtype(item.dtype).itemsize * int(item.count)
-
-
-def _decode_item(item: Any, raw: bytes) -> Any:
-    """The value of ``item`` in ``raw``: Python scalar (count 1), ndarray, or str."""
-    dtype = np.dtype(item.dtype)
-    values = np.frombuffer(raw, dtype=dtype)
-    if dtype.kind == "S":
-        return b"".join(values.tolist()).rstrip(b"\x00").decode("ascii", "replace")
-    return values[0].item() if item.count == 1 else values.copy()
-
-
-def encode_item_value(item: Any, value: Any) -> bytes:
-    """Bytes of ``value`` for a memory-map ``item``; :class:`XcpArgumentError` if it does
-    not fit (shape, integer type, finiteness, item limits)."""
-    dtype = np.dtype(item.dtype)
-    if dtype.kind == "S":
-        raw = value.encode("ascii") if isinstance(value, str) else bytes(value)
-        size = dtype.itemsize * item.count
-        if len(raw) > size:
-            raise XcpArgumentError(f"{item.name}: {len(raw)} bytes do not fit {size}")
-        return raw.ljust(size, b"\x00")
-    try:
-        values = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise XcpArgumentError(f"{item.name}: {value!r} is not a number") from None
-    if values.size != item.count:
-        raise XcpArgumentError(f"{item.name}: expected {item.count} value(s), got {values.size}")
-    if not np.all(np.isfinite(values)):
-        raise XcpArgumentError(f"{item.name}: values must be finite")
-    unit = f" {item.unit}" if item.unit else ""
-    low, high = item.minimum, item.maximum
-    if low is not None and high is not None and (np.any(values < low) or np.any(values > high)):
-        bad = values[(values < low) | (values > high)][0]
-        raise XcpArgumentError(f"{item.name}: {bad:g}{unit} outside [{low:g}, {high:g}]{unit}")
-    if dtype.kind in "iu":
-        if np.any(values != np.round(values)):
-            raise XcpArgumentError(f"{item.name}: {item.dtype} holds integers only")
-        info = np.iinfo(dtype)
-        if np.any(values < info.min) or np.any(values > info.max):
-            raise XcpArgumentError(f"{item.name}: value outside the range of {item.dtype}")
-        return np.asarray(np.round(values), dtype=np.int64).astype(dtype).tobytes()
-    return values.astype(dtype).tobytes()
+        self.download(item.address, item.encode(value), verify=verify)

@@ -6,7 +6,7 @@ import struct
 
 import pytest
 
-from protocol import XcpError, image
+from protocol import DataError, XcpError, image
 from protocol.dsp_format import FixedPointController
 from protocol.memory_map import (
     BOARD_MAP,
@@ -70,7 +70,24 @@ def test_values_are_checked_against_limits_and_enumerations():
         BOARD_MAP.item("cal_coefficients").encode([1, 2, 3])
     with pytest.raises(MemoryMapError, match="no item 'rmp'"):
         BOARD_MAP.item("rmp")
-    assert issubclass(MemoryMapError, XcpError)
+    assert issubclass(MemoryMapError, DataError) and not issubclass(MemoryMapError, XcpError)
+
+
+def test_one_encoder_rejects_what_it_cannot_store_exactly():
+    """The master writes and the board keeps its registers with this one encoder: an integer
+    register never receives a truncated float, a string never a non-ASCII one."""
+    rpm = BOARD_MAP.item("rpm")
+    assert rpm.encode(7200.0) == rpm.encode(7200) == struct.pack("<H", 7200)
+    with pytest.raises(MemoryMapError, match=r"rpm: 7200.5 is not an integer \(<u2 holds"):
+        rpm.encode(7200.5)
+    with pytest.raises(MemoryMapError, match="rpm: 'fast' is not a number"):
+        rpm.encode("fast")
+    coefficients = BOARD_MAP.item("cal_coefficients")
+    big = [2**31 - 1] * coefficients.count
+    assert coefficients.decode(coefficients.encode(big)).tolist() == big   # exact at the edge
+    with pytest.raises(MemoryMapError, match="not ASCII"):
+        BOARD_MAP.item("cal_format_name").encode("FSQ29-DF1\u00e9")
+    assert BOARD_MAP.item("injection_frequency").encode(700.25) == struct.pack("<f", 700.25)
 
 
 def test_calibration_items_sit_where_the_image_puts_its_fields():
