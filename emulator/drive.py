@@ -48,8 +48,8 @@ _EMPTY_F64 = np.empty(0, dtype=np.float64)
 _EMPTY_I32 = np.empty(0, dtype=np.int32)
 _EMPTY_I64 = np.empty(0, dtype=np.int64)
 _EMPTY_I16 = np.empty(0, dtype=np.int16)
-_GAUSS = kernel.gauss_table()
-_STAT_NAMES = ("current_clip", "vm_clip", "uf_clip", "dac_saturation", "signal_saturation")
+_NOISE_EDGE, _NOISE_SLOPE = kernel.noise_tables(kernel.gauss_table())
+_STAT_NAMES = kernel.SATURATION_NAMES
 
 
 class Drive:
@@ -201,7 +201,8 @@ class Drive:
     @property
     def saturation(self) -> dict[str, int]:
         """Saturation counters since the drive was created (ticks)."""
-        return dict(zip(_STAT_NAMES, (int(v) for v in self._stats), strict=True))
+        return dict(zip(_STAT_NAMES, (int(v) for v in self._stats[:kernel.N_SATURATION]),
+                        strict=True))
 
     # -- running ----------------------------------------------------------------------------
     def _sine(self, key: str, n: int, hz: float | None, amplitude: float | None,
@@ -292,10 +293,8 @@ class Drive:
             out_vm = np.empty(n, np.int16)
             out_uf = np.empty(n, np.int16)
             out_dac = np.empty(n, np.int16)
-            out_vd, out_vf, out_i, out_x = (np.empty(n) for _ in range(4))
         else:
             out_vm = out_uf = out_dac = _EMPTY_I16
-            out_vd = out_vf = out_i = out_x = _EMPTY_F64
         mode_code = (kernel.MODE_CLOSED if mode in _CLOSED else
                      kernel.MODE_OPENLOOP if mode == "openloop" else kernel.MODE_IDLE)
         h = self._harmonics
@@ -304,29 +303,44 @@ class Drive:
         theta0 = self._theta
         n_table = self._table.size - 1
         start_s = self.time_s
+        x0 = self._x.copy()
+        delay = self._pipe.size - 1
+        pending = np.roll(self._pipe, -(int(self._pipe_pos[0]) + 1))[:delay]
         stats_before = self._stats.copy()
+        pos0 = theta0 / (2.0 * np.pi) * n_table
+        base = _EMPTY_I64
+        if ref.size or inj.size:
+            base = np.zeros(n, np.int64)
+            base += ref if ref.size else 0
+            base += inj if inj.size else 0
+        dpos = h.rotation_hz * sc.tick_s * n_table
         pos_end = kernel.run_kernel(
             n, mode_code,
-            p.ad3, p.bd3, p.drv_a, p.drv_b, p.ad2, p.bd2, p.k, p.current_limit_a,
+            p.ad3, p.bd3, p.ad2, p.bd2, p.k, p.current_limit_a,
             self._x,
-            self._table, theta0 / (2.0 * np.pi) * n_table,
-            h.rotation_hz * sc.tick_s * n_table, d.bias_mm_s * 1e-3,
-            _GAUSS, self._rng_state, d.noise_mm_s * 1e-3, sc.adc.uf_noise_v,
+            self._table, pos0, dpos, d.bias_mm_s * 1e-3,
+            _NOISE_EDGE, _NOISE_SLOPE, self._rng_state, d.noise_mm_s * 1e-3,
+            sc.adc.uf_noise_v,
             sc.vm_lsb_m_s, sc.uf_lsb_v, sc.dac_lsb_v, sc.adc.bits, self.fmt.dac_bits,
             c.sections, c.shifts, c.gain, self._hist, self.fmt.coef_frac,
             self.fmt.gain_frac + self.fmt.signal_frac,
             self._pipe, self._pipe_pos,
-            ref, inj, ol,
-            record, out_vm, out_uf, out_dac, out_vd, out_vf, out_i, out_x,
+            base, ol,
+            record, out_vm, out_uf, out_dac,
             self._stats)
         self._theta = pos_end / n_table * 2.0 * np.pi
         self._ticks += n
-        new_stats = self._stats - stats_before
+        new_stats = self._stats[:kernel.N_SATURATION] - stats_before[:kernel.N_SATURATION]
         if new_stats.any():
             log.info("saturation during %s run: %s", mode,
                      dict(zip(_STAT_NAMES, new_stats.tolist(), strict=True)))
         if not record:
             return None
+        applied = np.concatenate([pending, out_dac[:max(n - delay, 0)]])[:n]
+        out_vd, out_vf, out_i, out_x = (np.empty(n) for _ in range(4))
+        kernel.disturbance(self._table, pos0, dpos, out_vd)
+        kernel.replay_plant(x0, applied, p.ad3, p.bd3, p.ad2, p.bd2, p.k, p.current_limit_a,
+                            sc.dac_lsb_v, out_vf, out_i, out_x)
         lsb16 = sc.vm_lsb_m_s / (1 << self.fmt.signal_frac)
         codes = {
             "vm": out_vm, "uf": out_uf,

@@ -24,6 +24,24 @@ Per tick ``n`` (time ``t_n = n / loop_rate``), in this order:
    tick, held constant.
 
 ADCs round to the nearest code (half up) and clip to ``[-2^(b-1), 2^(b-1) - 1]``.
+
+How the work is laid out (the results are those of the plain per-tick order above, bit for
+bit): the run goes in blocks of ``BLOCK`` ticks. Per block, whatever does not depend on the
+loop is computed first in loops the compiler vectorizes: the disturbance, the noise samples
+and with them everything of the v_m ADC input but the actuator term (:func:`_sample_block`).
+Then the serial tick loop runs the feedback path only: v_m ADC, DSP, delay line, physics
+(:func:`_plant_step`). Last, the u_f ADC converts the held DAC codes of the block, again
+vectorized (:func:`_uf_block`): u_f feeds nothing back.
+
+In the closed loop the serial chain from one DAC code to the v_m sample it affects (one or
+more ticks later) would be int -> float, two multiply-adds, float -> int: about 20 cycles of
+latency. The kernel shortens it with an exact prediction: the v_m ADC input is
+``k w[n] + p[n]`` with ``w[n] = b u + r`` (``u`` the held DAC code, ``r`` the rest of the
+state update), so the code is predicted in 40-bit fixed point as
+``floor(fix(k r + p[n]) + fix(k b) u)``, one integer multiply-add on the held code. The
+prediction is then checked against the float input of the plain formula (off the critical
+path; the check passes unless the input lies within about 1e-8 LSB of a code boundary) and
+replaced by the plain code when it fails, so the code used is always the plain formula's.
 """
 
 from __future__ import annotations
@@ -33,23 +51,35 @@ import math
 import numpy as np
 from numba import njit
 
+from protocol.dsp_format import DEFAULT_FORMAT
+
 MODE_IDLE = 0        # loop open, DAC code 0
 MODE_CLOSED = 1      # the controller runs (regulate, seek, inject)
 MODE_OPENLOOP = 2    # loop open, the caller supplies the DAC codes
 
 GAUSS_BINS = 4096
 REANCHOR_TICKS = 1024   # power of two
+BLOCK = REANCHOR_TICKS  # ticks per block; each block starts at an anchor
 
-# Indices of the saturation counters returned in ``stats``.
+# Indices of the counters returned in ``stats``: the saturation counters, then diagnostics.
 STAT_CURRENT_CLIP = 0   # ticks with the driver current at its limit
 STAT_VM_CLIP = 1        # v_m ADC samples clipped
 STAT_UF_CLIP = 2        # u_f ADC samples clipped
 STAT_DAC_SAT = 3        # DAC codes saturated
 STAT_SIGNAL_SAT = 4     # int32 saturations inside the DSP (error or a section output)
-N_STATS = 5
+N_SATURATION = 5
+STAT_PREDICTION_MISS = 5  # closed-loop v_m codes whose fast prediction was corrected
+N_STATS = 6
+#: Names of the saturation counters (``stats[:N_SATURATION]``), in index order.
+SATURATION_NAMES = ("current_clip", "vm_clip", "uf_clip", "dac_saturation",
+                    "signal_saturation")
 
 INT32_MIN = -(2**31)
 INT32_MAX = 2**31 - 1
+
+# Fractional bits of the fixed-point v_m code prediction (see the module docstring). The
+# predicted input stays below 2^63 while it is below 2^22 codes (ADC_OFFSET is 2^20).
+PREDICT_BITS = 40
 
 
 def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
@@ -73,20 +103,181 @@ def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
     return edges / np.sqrt(variance)
 
 
+def noise_tables(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(edge, slope)`` of a :func:`gauss_table` as the kernel reads it: sample =
+    ``edge[bin] + point * slope[bin]`` with ``point`` the 20-bit position within the bin."""
+    edge = np.ascontiguousarray(table[:-1])
+    slope = (table[1:] - table[:-1]) * (1.0 / 1048576.0)
+    return edge, slope
+
+
 @njit(cache=True, inline="always")
-def _gauss_pair(state: np.uint64, edge: np.ndarray,
-                slope: np.ndarray) -> tuple[np.uint64, float, float]:
-    """Two unit-variance samples from one xorshift64* step: each half of the 64-bit output
-    gives 12 bits for the bin and 20 bits for the point within it (inverse-CDF table)."""
+def _xorshift(state: np.uint64) -> tuple[np.uint64, np.uint64]:
+    """One xorshift64* step: the new state and the 64-bit output (two samples' bits)."""
     state ^= state >> np.uint64(12)
     state ^= state << np.uint64(25)
     state ^= state >> np.uint64(27)
-    r = state * np.uint64(2685821657736338717)
+    return state, state * np.uint64(2685821657736338717)
+
+
+@njit(cache=True, inline="always")
+def _gauss_hi(r: np.uint64, edge: np.ndarray, slope: np.ndarray) -> float:
+    """Unit-variance sample from the upper half of ``r``: 12 bits pick the bin of the
+    inverse-CDF table, 20 bits the point within it (feeds the v_m converter)."""
     ia = np.int64(r >> np.uint64(52))
-    fa = np.float64((r >> np.uint64(32)) & np.uint64(0xFFFFF))
+    fa = np.float64(np.int64((r >> np.uint64(32)) & np.uint64(0xFFFFF)))
+    return edge[ia] + fa * slope[ia]
+
+
+@njit(cache=True, inline="always")
+def _gauss_lo(r: np.uint64, edge: np.ndarray, slope: np.ndarray) -> float:
+    """Unit-variance sample from the lower half of ``r`` (feeds the u_f converter)."""
     ib = np.int64((r >> np.uint64(20)) & np.uint64(0xFFF))
-    fb = np.float64(r & np.uint64(0xFFFFF))
-    return state, edge[ia] + fa * slope[ia], edge[ib] + fb * slope[ib]
+    fb = np.float64(np.int64(r & np.uint64(0xFFFFF)))
+    return edge[ib] + fb * slope[ib]
+
+
+@njit(cache=True, inline="always")
+def _anchor(pos0: float, dpos: float, n: int, n_table: int, inv_table: float) -> float:
+    """The exact disk position at tick ``n``, ``(pos0 + n dpos) mod n_table`` (table steps)."""
+    pos = pos0 + n * dpos
+    return pos - n_table * math.floor(pos * inv_table)
+
+
+@njit(cache=True, inline="always")
+def _advance(pos: float, dpos: float, n_table: int) -> float:
+    """The disk position one tick on (between anchors)."""
+    pos += dpos
+    if pos >= n_table:
+        pos -= n_table
+    return pos
+
+
+@njit(cache=True, inline="always")
+def _interpolate(pos: float, table: np.ndarray, slope: np.ndarray) -> float:
+    """v_d (m/s) at disk position ``pos`` in ``[0, N)``: linear interpolation in the
+    revolution table, ``slope[j] = table[j + 1] - table[j]``. The anchor and the wrap keep
+    ``pos`` in that range (``0 <= dpos < N``), so ``j`` is an index of ``slope``."""
+    j = np.uint64(pos)                 # pos >= 0: truncation is floor
+    return table[j] + (pos - np.float64(j)) * slope[j]
+
+
+@njit(cache=True)
+def disturbance(table: np.ndarray, pos0: float, dpos: float, out: np.ndarray) -> None:
+    """v_d (m/s) at ticks ``0 .. len(out) - 1`` of a run into ``out``, as the kernel samples it.
+
+    Parameters
+    ----------
+    table : float64[N + 1]
+        v_d over one revolution at N equally spaced angles (m/s), ``table[N] = table[0]``.
+    pos0, dpos : float
+        Disk position at tick 0 of the run and its increment per tick, in table steps.
+    out : float64[n]
+        Filled with v_d (m/s).
+    """
+    n_table = table.shape[0] - 1
+    inv_table = 1.0 / n_table
+    slope = table[1:] - table[:-1]
+    pos = 0.0
+    for n in range(out.shape[0]):
+        if (n & (REANCHOR_TICKS - 1)) == 0:
+            pos = _anchor(pos0, dpos, n, n_table, inv_table)
+        else:
+            pos = _advance(pos, dpos, n_table)
+        out[n] = _interpolate(pos, table, slope)
+
+
+@njit(cache=True, inline="always")
+def _ticks_before_wrap(pos: float, dpos: float, n_table: int, limit: int) -> int:
+    """Ticks that certainly advance ``pos`` without reaching ``n_table`` (at most ``limit``).
+    Two ticks of margin cover the rounding of the sums (ulp(n_table) per tick)."""
+    if dpos <= 0.0:
+        return np.uint64(limit)
+    room = (n_table - pos) / dpos - 2.0
+    if room >= limit:
+        return np.uint64(limit)
+    if room <= 0.0:
+        return np.uint64(0)
+    return np.uint64(room)
+
+
+@njit(cache=True, inline="always")
+def _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+    """One tick of :func:`_sample_block` at disk position ``pos``; returns the rng state."""
+    vd = _interpolate(pos, table, slope)
+    if noise:
+        rng, r = _xorshift(rng)
+        vd += noise_vm_std * _gauss_hi(r, edge, gslope)
+        if noise_uf_on:
+            noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
+    pre_vm[k] = vd * inv_vm_lsb + vm_offset
+    return rng
+
+
+@njit(cache=True, inline="always")
+def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+    n_table = table.shape[0] - 1
+    pos = _anchor(pos0, dpos, n0, n_table, 1.0 / n_table)
+    rng = _sample_tick(np.uint64(0), pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
+                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise,
+                       noise_uf_on)
+    k = np.uint64(1)
+    m = np.uint64(m)
+    while k < m:
+        # the position's recursion is the loop's dependency chain: keep the rare wrap check
+        # off it (as a compare-and-select it would triple the chain)
+        free = k + _ticks_before_wrap(pos, dpos, n_table, m - k)
+        for j in range(k, free):
+            pos += dpos
+            rng = _sample_tick(j, pos, rng, table, slope, n_table, edge, gslope,
+                               noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                               noise_uf, noise, noise_uf_on)
+        k = free
+        if k < m:
+            pos = _advance(pos, dpos, n_table)
+            rng = _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope,
+                               noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                               noise_uf, noise, noise_uf_on)
+            k += np.uint64(1)
+    return rng
+
+
+@njit(cache=True)
+def _sample_block(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf):
+    """The loop-independent part of one block's samples, ticks ``n0 .. n0 + m - 1`` (``n0``
+    an anchor). ``pre_vm[k]`` is the v_m ADC input but for the actuator term,
+    ``(v_d + noise) / lsb + (bias / lsb + 0.5 + ADC_OFFSET)`` grouped as the plain formula;
+    ``noise_uf[k]`` the u_f noise in LSB (if any). Returns the rng state (unchanged without
+    noise: the generator steps only while some converter has noise)."""
+    if uf_noise_scale > 0.0:
+        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+                            noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                            noise_uf, True, True)
+    if noise_vm_std > 0.0:
+        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+                            noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                            noise_uf, True, False)
+    return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+                        uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, False, False)
+
+
+@njit(cache=True, inline="always")
+def _uf_block(m, applied, noise_uf, noise_uf_on, dac_to_uf, uf_offset, adc_lo, adc_hi,
+              record, out_uf):
+    """u_f ADC over one block: the held DAC voltage plus its noise. Returns the clip count."""
+    clips = 0
+    for k in range(m):
+        scaled = np.float64(applied[k]) * dac_to_uf + uf_offset
+        if noise_uf_on:
+            scaled += noise_uf[k]
+        code = np.int64(scaled) - ADC_OFFSET
+        clips += np.int64((code > adc_hi) | (code < adc_lo))
+        if record:
+            out_uf[k] = min(max(code, adc_lo), adc_hi)
+    return clips
 
 
 # Rounding to the nearest code (half up) is floor(x + 0.5); the kernel computes it as
@@ -98,27 +289,266 @@ ADC_OFFSET = 1 << 20
 
 
 @njit(cache=True, inline="always")
-def _adc(scaled: float, lo: int, hi: int) -> tuple[int, bool]:
-    """ADC code of ``scaled`` = value / LSB + 0.5 + ADC_OFFSET; returns (code, clipped)."""
-    code = int(scaled) - ADC_OFFSET
-    if code > hi:
-        return hi, True
-    if code < lo:
-        return lo, True
-    return code, False
+def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_,
+                ad2, bd2, current_limit):
+    """Driver + actuator over one tick with the DAC code ``u`` (float) held.
+
+    Returns ``(i_c, q, w, rest, out, clipped)`` after the tick: ``rest`` is ``w`` less the
+    input's term ``b2_ u`` (the whole ``w`` when clipping), ``out`` whether the new driver
+    current lies outside its limit, ``clipped`` whether this tick ran the clipping model
+    (the current was outside its limit at either end, ``out_before`` telling the start)."""
+    i_next = a00 * i_c + b0_ * u
+    rest_q = a10 * i_c + a11 * q + a12 * w
+    rest_w = a20 * i_c + a21 * q + a22 * w
+    if out_before or not (abs(i_next) <= current_limit):
+        out = not (abs(i_next) <= current_limit)
+        i_held = 0.5 * (i_c + i_next)
+        if i_held > current_limit:
+            i_held = current_limit
+        elif i_held < -current_limit:
+            i_held = -current_limit
+        q_next = ad2[0, 0] * q + ad2[0, 1] * w + bd2[0] * i_held
+        w_next = ad2[1, 0] * q + ad2[1, 1] * w + bd2[1] * i_held
+        return i_next, q_next, w_next, w_next, out, True
+    return i_next, b1_ * u + rest_q, b2_ * u + rest_w, rest_w, False, False
+
+
+@njit(cache=True)
+def replay_plant(x, applied, ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb,
+                 out_vf, out_i, out_x):
+    """The physics truth of a run from its held DAC codes, as the kernel computed it.
+
+    Parameters
+    ----------
+    x : float64[3]
+        ``[i_c, q, w]`` at the first tick (not changed).
+    applied : int array [n]
+        DAC code held over each tick.
+    ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb
+        As for :func:`run_kernel`.
+    out_vf, out_i, out_x : float64[n]
+        Actuator velocity ``k w`` (m/s), clipped driver current (A) and actuator
+        displacement ``k q`` (m) at each tick (before its update).
+    """
+    i_c = x[0]
+    q = x[1]
+    w = x[2]
+    b0_ = bd3[0] * dac_lsb
+    b1_ = bd3[1] * dac_lsb
+    b2_ = bd3[2] * dac_lsb
+    out = not (-current_limit <= i_c <= current_limit)
+    for n in range(applied.shape[0]):
+        i_out = i_c
+        if i_out > current_limit:
+            i_out = current_limit
+        elif i_out < -current_limit:
+            i_out = -current_limit
+        out_vf[n] = k_act * w
+        out_i[n] = i_out
+        out_x[n] = k_act * q
+        i_c, q, w, _, out, _ = _plant_step(
+            i_c, q, w, np.float64(applied[n]), out, ad3[0, 0], ad3[1, 0], ad3[1, 1],
+            ad3[1, 2], ad3[2, 0], ad3[2, 1], ad3[2, 2], b0_, b1_, b2_, ad2, bd2,
+            current_limit)
+
+
+# The board's format, compiled into the fast closed-loop variant as constants.
+FAST_COEF_FRAC = DEFAULT_FORMAT.coef_frac
+FAST_OUT_SHIFT = DEFAULT_FORMAT.gain_frac + DEFAULT_FORMAT.signal_frac
+SIGNAL_FRAC = DEFAULT_FORMAT.signal_frac   # the kernel's signals: v_m LSB << 16
+
+
+@njit(cache=True, inline="always")
+def _clip_dac(dac: int, dac_lo: int, dac_hi: int, stats: np.ndarray) -> int:
+    """The DAC code saturated to its range (counted)."""
+    if np.uint64(dac - dac_lo) > np.uint64(dac_hi - dac_lo):      # one compare for both ends
+        stats[STAT_DAC_SAT] += 1
+        return np.int64(dac_hi) if dac > dac_hi else np.int64(dac_lo)
+    return dac
+
+
+@njit(cache=True, inline="always")
+def _sat32(v: int, stats: np.ndarray) -> int:
+    """``v`` saturated to int32 (counted as a DSP signal saturation)."""
+    if np.uint64(v - INT32_MIN) > np.uint64(0xFFFFFFFF):          # one compare for both ends
+        stats[STAT_SIGNAL_SAT] += 1
+        return np.int64(INT32_MAX) if v > 0 else np.int64(INT32_MIN)
+    return v
+
+
+@njit(cache=True, inline="always")
+def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, out_dac, st,
+                 cst, sections, shifts, hist, pipe, ad2, bd2, stats):
+    """The serial tick loop of one block in the closed loop: v_m ADC, DSP, delay line,
+    physics. ``st`` is the loop state tuple, ``cst`` the constants; returns the new state.
+    ``fast`` (a constant): one section, ``delay_ticks = 1`` and the board's format, with
+    the delay line in a register and the format's shifts as immediates."""
+    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
+     shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
+     a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
+    if fast:
+        coef_frac = FAST_COEF_FRAC
+        out_shift = FAST_OUT_SHIFT
+        n_sec = 1
+        n_pipe = 2
+    coef_round = np.int64(1) << (coef_frac - 1)
+    out_round = np.int64(1) << (out_shift - 1)
+    for k in range(m):
+        pv = pre_vm[k]
+        # -- v_m ADC: the fixed-point prediction, checked against the plain input ------------
+        c = (np.int64((k_code * rest + pv) * fix_one) + kb2_fix * u_code) >> PREDICT_BITS
+        exact = np.int64(k_code * w + pv)
+        if c != exact:
+            c = exact
+            stats[STAT_PREDICTION_MISS] += 1
+        if np.uint64(c - raw_lo) > np.uint64(raw_hi - raw_lo):     # one compare for both ends
+            c = np.int64(raw_hi) if c > raw_hi else np.int64(raw_lo)
+            stats[STAT_VM_CLIP] += 1
+        # -- DSP: e = sat32(r + inj - ((c - ADC_OFFSET) << 16)) -------------------------------
+        base = off16
+        if has_base:
+            base += base_b[k]
+        e = base - (c << SIGNAL_FRAC)
+        if has_base or not fast:      # without a reference e cannot leave int32 (fast: <= 15 bits)
+            e = _sat32(e, stats)
+        # section 0 with its coefficients and history in registers, further sections from
+        # the arrays
+        num = ((s0b0 * e + (s0b1 * h0x1 + s0b2 * h0x2)) << shl_0) >> shr_0
+        y = _sat32((num - (s0a1 * h0y1 + s0a2 * h0y2) + coef_round) >> coef_frac, stats)
+        h0x2 = h0x1
+        h0x1 = e
+        h0y2 = h0y1
+        h0y1 = y
+        sig = y
+        for s in range(1, n_sec):
+            num = (sections[s, 0] * sig
+                   + (sections[s, 1] * hist[s, 0] + sections[s, 2] * hist[s, 1]))
+            sh = shifts[s]
+            if sh >= 0:
+                num = num << sh
+            else:
+                num = num >> (-sh)
+            acc = num - (sections[s, 3] * hist[s, 2] + sections[s, 4] * hist[s, 3])
+            y = _sat32((acc + coef_round) >> coef_frac, stats)
+            hist[s, 1] = hist[s, 0]
+            hist[s, 0] = sig
+            hist[s, 3] = hist[s, 2]
+            hist[s, 2] = y
+            sig = y
+        dac = _clip_dac((gain64 * sig + out_round) >> out_shift, dac_lo, dac_hi, stats)
+        if record:
+            out_vm[k] = c - ADC_OFFSET
+            out_dac[k] = dac
+        # -- DAC pipeline: the code computed delay_ticks ago is held over this tick ----------
+        if n_pipe == 2:
+            applied = held
+            held = dac
+        else:
+            pipe[wpos] = dac
+            wpos += 1
+            if wpos == n_pipe:
+                wpos = 0
+            applied = pipe[wpos]
+        applied_b[k] = applied
+        # -- physics over [t_n, t_n+1) ------------------------------------------------------
+        i_c, q, w, rest, out_i, clipped = _plant_step(
+            i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
+            b0_, b1_, b2_, ad2, bd2, current_limit)
+        if clipped:
+            stats[STAT_CURRENT_CLIP] += 1
+            u_code = np.int64(0)
+        else:
+            u_code = applied
+    return (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
+
+
+@njit(cache=True, inline="always")
+def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
+               pipe, ad2, bd2, stats):
+    """The serial tick loop of one block with the loop open (DAC codes ``ol_b`` or 0)."""
+    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
+     shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
+     a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
+    for k in range(m):
+        c = np.int64(k_code * w + pre_vm[k])
+        if c > raw_hi:
+            c = np.int64(raw_hi)
+            stats[STAT_VM_CLIP] += 1
+        elif c < raw_lo:
+            c = np.int64(raw_lo)
+            stats[STAT_VM_CLIP] += 1
+        dac = np.int64(0)
+        if has_ol:
+            dac = _clip_dac(ol_b[k], dac_lo, dac_hi, stats)
+        if record:
+            out_vm[k] = c - ADC_OFFSET
+            out_dac[k] = dac
+        if n_pipe == 2:
+            applied = held
+            held = dac
+        else:
+            pipe[wpos] = dac
+            wpos += 1
+            if wpos == n_pipe:
+                wpos = 0
+            applied = pipe[wpos]
+        applied_b[k] = applied
+        i_c, q, w, rest, out_i, clipped = _plant_step(
+            i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
+            b0_, b1_, b2_, ad2, bd2, current_limit)
+        if clipped:
+            stats[STAT_CURRENT_CLIP] += 1
+    return (i_c, q, w, w, np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
+
+
+# One compiled function per loop variant (the flags above are constants in each).
+
+@njit(cache=True)
+def _closed_fast(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst, sections,
+                 shifts, hist, pipe, ad2, bd2, stats):
+    """Closed loop, fast variant, v_r = inj = 0 (regulate)."""
+    return _closed_body(m, True, False, base_b, pre_vm, applied_b, record, out_vm, out_dac,
+                        st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+
+
+@njit(cache=True)
+def _closed_fast_ref(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
+                     sections, shifts, hist, pipe, ad2, bd2, stats):
+    """Closed loop, fast variant, with a reference or an injection."""
+    return _closed_body(m, True, True, base_b, pre_vm, applied_b, record, out_vm, out_dac,
+                        st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+
+
+@njit(cache=True)
+def _closed_any(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst, sections,
+                shifts, hist, pipe, ad2, bd2, stats):
+    """Closed loop, any controller, delay and format (``base_b`` empty: no reference)."""
+    return _closed_body(m, False, base_b.shape[0] > 0, base_b, pre_vm, applied_b, record,
+                        out_vm, out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2,
+                        stats)
+
+
+@njit(cache=True)
+def _open(m, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst, pipe, ad2, bd2,
+          stats):
+    """Open loop (``ol_b`` empty: DAC code 0)."""
+    return _open_body(m, ol_b.shape[0] > 0, ol_b, pre_vm, applied_b, record, out_vm,
+                      out_dac, st, cst, pipe, ad2, bd2, stats)
 
 
 @njit(cache=True, error_model="numpy")
 def run_kernel(n_ticks, mode,
-               ad3, bd3, drv_a, drv_b, ad2, bd2, k_act, current_limit,
+               ad3, bd3, ad2, bd2, k_act, current_limit,
                x,
                table, pos0, dpos, bias,
-               gauss_table, rng_state, noise_vm_std, noise_uf_std,
+               noise_edge, noise_slope, rng_state, noise_vm_std, noise_uf_std,
                vm_lsb, uf_lsb, dac_lsb, adc_bits, dac_bits,
                sections, shifts, gain, hist, coef_frac, out_shift,
                pipe, pipe_pos,
-               ref, inj, ol_dac,
-               record, out_vm, out_uf, out_dac, out_vd, out_vf, out_i, out_x,
+               base, ol_dac,
+               record, out_vm, out_uf, out_dac,
                stats):
     """Advance the drive by ``n_ticks`` ticks. Returns the disk position (table units) at the end.
 
@@ -127,7 +557,7 @@ def run_kernel(n_ticks, mode,
     n_ticks : int
     mode : int
         ``MODE_IDLE``, ``MODE_CLOSED`` or ``MODE_OPENLOOP``.
-    ad3, bd3, drv_a, drv_b, ad2, bd2 : float arrays / floats
+    ad3, bd3, ad2, bd2 : float arrays
         ZOH matrices from :func:`emulator.plant.zoh_matrices`.
     k_act, current_limit : float
         Actuator gain ((m/s)/A) and driver current clip (A).
@@ -139,8 +569,8 @@ def run_kernel(n_ticks, mode,
         Disk position at the first tick and its increment per tick, in table steps.
     bias : float
         DC bias of the v_m channel (m/s).
-    gauss_table : float64[GAUSS_BINS + 1]
-        Unit-variance inverse-CDF table (:func:`gauss_table`).
+    noise_edge, noise_slope : float64[GAUSS_BINS]
+        The unit-variance inverse-CDF table (:func:`noise_tables`).
     rng_state : uint64[1], *state*
         xorshift64* state of the noise generator (one step per tick gives both samples).
     noise_vm_std, noise_uf_std : float
@@ -156,27 +586,22 @@ def run_kernel(n_ticks, mode,
         Coefficient fractional bits; ``gain_frac + signal_frac``.
     pipe : int64[delay_ticks + 1], *state*; pipe_pos : int64[1], *state*
         DAC delay line and its write index.
-    ref, inj : int32[n_ticks] or empty
-        Reference and injection in v_m LSB << 16 (empty: zero).
+    base : int64[n_ticks] or empty
+        Reference plus injection in v_m LSB << 16 (empty: zero), closed loop.
     ol_dac : int64[n_ticks] or empty
         DAC codes in ``MODE_OPENLOOP``.
     record : bool
-        Write the per-tick outputs (``out_*`` must then have ``n_ticks`` elements).
+        Write the per-tick codes (``out_*`` must then have ``n_ticks`` elements).
     out_vm, out_uf, out_dac : int16[n_ticks]
         ADC codes and the DAC code computed at each tick.
-    out_vd, out_vf, out_i, out_x : float64[n_ticks]
-        Truth: disturbance harmonics (m/s), actuator velocity (m/s), current (A),
-        actuator displacement k q (m).
     stats : int64[N_STATS], *state*
-        Saturation counters, incremented.
+        Saturation and diagnostic counters, incremented.
     """
     n_table = table.shape[0] - 1
     inv_table = 1.0 / n_table
+    slope = table[1:] - table[:-1]
     rng = rng_state[0]
-    edge = gauss_table[:-1]
-    slope = (gauss_table[1:] - gauss_table[:-1]) * (1.0 / 1048576.0)
-    g_uf = 0.0
-    n_sec = sections.shape[0]
+    noise_uf_on = noise_uf_std > 0.0
     adc_hi = (1 << (adc_bits - 1)) - 1
     adc_lo = -(1 << (adc_bits - 1))
     inv_vm_lsb = 1.0 / vm_lsb
@@ -184,187 +609,60 @@ def run_kernel(n_ticks, mode,
     k_code = k_act * inv_vm_lsb            # v_m codes per unit of the state w
     vm_offset = bias * inv_vm_lsb + 0.5 + ADC_OFFSET
     uf_offset = 0.5 + ADC_OFFSET
+    uf_noise_scale = noise_uf_std * inv_uf_lsb
     dac_to_uf = dac_lsb * inv_uf_lsb       # u_f codes per DAC code
-    dac_hi = (1 << (dac_bits - 1)) - 1
-    dac_lo = -(1 << (dac_bits - 1))
-    coef_round = np.int64(1) << (coef_frac - 1)
-    out_round = np.int64(1) << (out_shift - 1)
-    has_noise_vm = noise_vm_std > 0.0
-    has_noise_uf = noise_uf_std > 0.0
-    has_ref = ref.shape[0] > 0
-    has_inj = inj.shape[0] > 0
+    b2_ = bd3[2] * dac_lsb
+    fix_one = float(np.int64(1) << PREDICT_BITS)
+    s0sh = shifts[0]
+    cst = (k_code, fix_one, np.int64(round(k_code * b2_ * fix_one)),
+           np.int64(adc_lo + ADC_OFFSET), np.int64(adc_hi + ADC_OFFSET),
+           np.int64(ADC_OFFSET) << 16,
+           sections[0, 0], sections[0, 1], sections[0, 2], sections[0, 3], sections[0, 4],
+           max(s0sh, 0), max(-s0sh, 0), coef_frac, np.int64(gain), out_shift,
+           np.int64(-(1 << (dac_bits - 1))), np.int64((1 << (dac_bits - 1)) - 1),
+           sections.shape[0], pipe.shape[0],
+           ad3[0, 0], ad3[1, 0], ad3[1, 1], ad3[1, 2], ad3[2, 0], ad3[2, 1], ad3[2, 2],
+           bd3[0] * dac_lsb, bd3[1] * dac_lsb, b2_, current_limit)
     n_pipe = pipe.shape[0]
     wpos = pipe_pos[0]
     i_c = x[0]
-    q = x[1]
-    w = x[2]
-    a00 = ad3[0, 0]
-    a10 = ad3[1, 0]
-    a11 = ad3[1, 1]
-    a12 = ad3[1, 2]
-    a20 = ad3[2, 0]
-    a21 = ad3[2, 1]
-    a22 = ad3[2, 2]
-    b0_ = bd3[0] * dac_lsb                 # the held input enters as a DAC code
-    b1_ = bd3[1] * dac_lsb
-    b2_ = bd3[2] * dac_lsb
-    gain64 = np.int64(gain)
-    s0b0 = sections[0, 0]
-    s0b1 = sections[0, 1]
-    s0b2 = sections[0, 2]
-    s0a1 = sections[0, 3]
-    s0a2 = sections[0, 4]
-    s0sh = shifts[0]
-    h0x1 = hist[0, 0]
-    h0x2 = hist[0, 1]
-    h0y1 = hist[0, 2]
-    h0y2 = hist[0, 3]
-    held = pipe[(wpos + 1) % n_pipe]       # delay_ticks = 1: the delay line in a register
+    # state: i_c, q, w, w less its held-input term (_plant_step), the DAC code held over the
+    # last tick (0: none, the rest is all of w), driver current outside its limit, the
+    # section-0 history, the delay_ticks = 1 delay line in a register, the ring's index
+    st = (i_c, x[1], x[2], x[2], np.int64(0), not (-current_limit <= i_c <= current_limit),
+          hist[0, 0], hist[0, 1], hist[0, 2], hist[0, 3], pipe[(wpos + 1) % n_pipe], wpos)
 
-    for n in range(n_ticks):
-        # -- disturbance: one revolution tabulated; the position advances by dpos per tick
-        #    and is re-anchored to the exact pos0 + n dpos every REANCHOR_TICKS ticks ------
-        if (n & (REANCHOR_TICKS - 1)) == 0:
-            pos = pos0 + n * dpos
-            pos -= n_table * math.floor(pos * inv_table)
+    pre_vm = np.empty(BLOCK)
+    noise_uf = np.empty(BLOCK)
+    applied_b = np.empty(BLOCK, dtype=np.int64)
+    has_base = base.shape[0] > 0
+    fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
+            and out_shift == FAST_OUT_SHIFT and adc_bits <= 15)
+    for n0 in range(0, n_ticks, BLOCK):
+        m = min(BLOCK, n_ticks - n0)
+        rng = _sample_block(n0, m, table, slope, pos0, dpos, noise_edge, noise_slope, rng,
+                            noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                            noise_uf)
+        ovm = out_vm[n0:n0 + m]
+        odac = out_dac[n0:n0 + m]
+        base_b = base[n0:n0 + m]
+        if mode != MODE_CLOSED:
+            st = _open(m, ol_dac[n0:n0 + m], pre_vm, applied_b, record, ovm, odac, st, cst,
+                       pipe, ad2, bd2, stats)
+        elif not fast:
+            st = _closed_any(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
+                             sections, shifts, hist, pipe, ad2, bd2, stats)
+        elif has_base:
+            st = _closed_fast_ref(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
+                                  sections, shifts, hist, pipe, ad2, bd2, stats)
         else:
-            pos += dpos
-            if pos >= n_table:
-                pos -= n_table
-        j = int(pos)
-        if j >= n_table:
-            j = n_table - 1
-        frac = pos - j
-        vd = table[j] + frac * (table[j + 1] - table[j])
-        # -- sampling (everything but the state term first: shortest path from w) ----------
-        other = vd
-        if has_noise_vm or has_noise_uf:
-            rng, g_vm, g_uf = _gauss_pair(rng, edge, slope)
-            other += noise_vm_std * g_vm
-        c_vm, clipped = _adc(k_code * w + (other * inv_vm_lsb + vm_offset), adc_lo, adc_hi)
-        if clipped:
-            stats[STAT_VM_CLIP] += 1
-        # -- DSP ----------------------------------------------------------------------------
-        if mode == MODE_CLOSED:
-            base = np.int64(0)
-            if has_ref:
-                base += ref[n]
-            if has_inj:
-                base += inj[n]
-            e = base - (np.int64(c_vm) << 16)
-            if e > INT32_MAX:
-                e = np.int64(INT32_MAX)
-                stats[STAT_SIGNAL_SAT] += 1
-            elif e < INT32_MIN:
-                e = np.int64(INT32_MIN)
-                stats[STAT_SIGNAL_SAT] += 1
-            # section 0 with its coefficients and history in registers (the common
-            # low-order case), further sections from the arrays
-            num = s0b0 * e + (s0b1 * h0x1 + s0b2 * h0x2)
-            if s0sh >= 0:
-                num = num << s0sh
-            else:
-                num = num >> (-s0sh)
-            y = (num - (s0a1 * h0y1 + s0a2 * h0y2) + coef_round) >> coef_frac
-            if y > INT32_MAX:
-                y = np.int64(INT32_MAX)
-                stats[STAT_SIGNAL_SAT] += 1
-            elif y < INT32_MIN:
-                y = np.int64(INT32_MIN)
-                stats[STAT_SIGNAL_SAT] += 1
-            h0x2 = h0x1
-            h0x1 = e
-            h0y2 = h0y1
-            h0y1 = y
-            sig = y
-            for s in range(1, n_sec):
-                num = (sections[s, 0] * sig
-                       + (sections[s, 1] * hist[s, 0] + sections[s, 2] * hist[s, 1]))
-                sh = shifts[s]
-                if sh >= 0:
-                    num = num << sh
-                else:
-                    num = num >> (-sh)
-                acc = num - (sections[s, 3] * hist[s, 2] + sections[s, 4] * hist[s, 3])
-                y = (acc + coef_round) >> coef_frac
-                if y > INT32_MAX:
-                    y = np.int64(INT32_MAX)
-                    stats[STAT_SIGNAL_SAT] += 1
-                elif y < INT32_MIN:
-                    y = np.int64(INT32_MIN)
-                    stats[STAT_SIGNAL_SAT] += 1
-                hist[s, 1] = hist[s, 0]
-                hist[s, 0] = sig
-                hist[s, 3] = hist[s, 2]
-                hist[s, 2] = y
-                sig = y
-            dac = (gain64 * sig + out_round) >> out_shift
-            if dac > dac_hi:
-                dac = np.int64(dac_hi)
-                stats[STAT_DAC_SAT] += 1
-            elif dac < dac_lo:
-                dac = np.int64(dac_lo)
-                stats[STAT_DAC_SAT] += 1
-        elif mode == MODE_OPENLOOP:
-            dac = ol_dac[n]
-            if dac > dac_hi:
-                dac = np.int64(dac_hi)
-                stats[STAT_DAC_SAT] += 1
-            elif dac < dac_lo:
-                dac = np.int64(dac_lo)
-                stats[STAT_DAC_SAT] += 1
-        else:
-            dac = np.int64(0)
-        # -- DAC pipeline: the code computed delay_ticks ago is held over this tick ----------
-        if n_pipe == 2:
-            applied = held
-            held = dac
-        else:
-            pipe[wpos] = dac
-            wpos += 1
-            if wpos == n_pipe:
-                wpos = 0
-            applied = pipe[wpos]
-        u = np.float64(applied)            # DAC code held over this tick
-        uf_scaled = u * dac_to_uf + uf_offset
-        if has_noise_uf:
-            uf_scaled += noise_uf_std * inv_uf_lsb * g_uf
-        c_uf, clipped = _adc(uf_scaled, adc_lo, adc_hi)
-        if clipped:
-            stats[STAT_UF_CLIP] += 1
-        # -- record -----------------------------------------------------------------------
-        if record:
-            i_out = i_c
-            if i_out > current_limit:
-                i_out = current_limit
-            elif i_out < -current_limit:
-                i_out = -current_limit
-            out_vm[n] = c_vm
-            out_uf[n] = c_uf
-            out_dac[n] = dac
-            out_vd[n] = vd
-            out_vf[n] = k_act * w
-            out_i[n] = i_out
-            out_x[n] = k_act * q
-        # -- physics over [t_n, t_n+1) ------------------------------------------------------
-        i_next = a00 * i_c + b0_ * u
-        if (-current_limit <= i_c <= current_limit
-                and -current_limit <= i_next <= current_limit):
-            q_next = b1_ * u + (a10 * i_c + a11 * q + a12 * w)
-            w_next = b2_ * u + (a20 * i_c + a21 * q + a22 * w)
-        else:
-            stats[STAT_CURRENT_CLIP] += 1
-            i_held = 0.5 * (i_c + i_next)
-            if i_held > current_limit:
-                i_held = current_limit
-            elif i_held < -current_limit:
-                i_held = -current_limit
-            q_next = ad2[0, 0] * q + ad2[0, 1] * w + bd2[0] * i_held
-            w_next = ad2[1, 0] * q + ad2[1, 1] * w + bd2[1] * i_held
-        i_c = i_next
-        q = q_next
-        w = w_next
+            st = _closed_fast(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
+                              sections, shifts, hist, pipe, ad2, bd2, stats)
+        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, noise_uf_on, dac_to_uf,
+                                         uf_offset, adc_lo, adc_hi, record,
+                                         out_uf[n0:n0 + m])
 
+    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     x[0] = i_c
     x[1] = q
     x[2] = w
