@@ -387,6 +387,10 @@ def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, o
     (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
      shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
      a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
+    # the prediction of the next tick's input, scaled to fixed point, straight from the state
+    g_i = k_code * fix_one * a20
+    g_q = k_code * fix_one * a21
+    g_w = k_code * fix_one * a22
     if fast:
         coef_frac = FAST_COEF_FRAC
         out_shift = FAST_OUT_SHIFT
@@ -397,7 +401,7 @@ def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, o
     for k in range(m):
         pv = pre_vm[k]
         # -- v_m ADC: the fixed-point prediction, checked against the plain input ------------
-        c = (np.int64((k_code * rest + pv) * fix_one) + kb2_fix * u_code) >> PREDICT_BITS
+        c = (np.int64(rest + pv * fix_one) + kb2_fix * u_code) >> PREDICT_BITS
         exact = np.int64(k_code * w + pv)
         if c != exact:
             c = exact
@@ -452,14 +456,15 @@ def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, o
             applied = pipe[wpos]
         applied_b[k] = applied
         # -- physics over [t_n, t_n+1) ------------------------------------------------------
-        i_c, q, w, rest, out_i, clipped = _plant_step(
+        rest = (g_i * i_c + g_q * q) + g_w * w      # fixed-point prediction base (see above)
+        i_c, q, w, _, out_i, clipped = _plant_step(
             i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
             b0_, b1_, b2_, ad2, bd2, current_limit)
+        u_code = applied
         if clipped:
             stats[STAT_CURRENT_CLIP] += 1
+            rest = k_code * fix_one * w
             u_code = np.int64(0)
-        else:
-            u_code = applied
     return (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
 
 
@@ -500,7 +505,8 @@ def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, 
             b0_, b1_, b2_, ad2, bd2, current_limit)
         if clipped:
             stats[STAT_CURRENT_CLIP] += 1
-    return (i_c, q, w, w, np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
+    return (i_c, q, w, k_code * fix_one * w, np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held,
+            wpos)
 
 
 # One compiled function per loop variant (the flags above are constants in each).
@@ -629,7 +635,8 @@ def run_kernel(n_ticks, mode,
     # state: i_c, q, w, w less its held-input term (_plant_step), the DAC code held over the
     # last tick (0: none, the rest is all of w), driver current outside its limit, the
     # section-0 history, the delay_ticks = 1 delay line in a register, the ring's index
-    st = (i_c, x[1], x[2], x[2], np.int64(0), not (-current_limit <= i_c <= current_limit),
+    st = (i_c, x[1], x[2], k_code * fix_one * x[2], np.int64(0),
+          not (-current_limit <= i_c <= current_limit),
           hist[0, 0], hist[0, 1], hist[0, 2], hist[0, 3], pipe[(wpos + 1) % n_pipe], wpos)
 
     pre_vm = np.empty(BLOCK)
