@@ -14,6 +14,7 @@ across speed changes (the disk keeps turning), so only the amplitudes follow the
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,13 +89,24 @@ def revolution_table(harmonics: DiskHarmonics) -> np.ndarray:
     ``N`` is a power of two >= 4096 with at least :data:`POINTS_PER_PERIOD` points per period
     of the highest harmonic, so linear interpolation is off by at most
     ``(2 pi / 512)^2 / 8 = 1.9e-5`` of each harmonic's amplitude (0.02 um/s at 1 mm/s).
+
+    Memoized per harmonic content (it costs as much as a millisecond of a run); the array is
+    read-only, as it is shared.
     """
-    n_h = harmonics.order.size
+    return _revolution_table(np.asarray(harmonics.order, np.int64).tobytes(),
+                             np.asarray(harmonics.amplitude_m_s, float).tobytes(),
+                             np.asarray(harmonics.phase_rad, float).tobytes())
+
+
+@functools.lru_cache(maxsize=64)
+def _revolution_table(order: bytes, amplitude: bytes, phase: bytes) -> np.ndarray:
+    orders = np.frombuffer(order, dtype=np.int64)
+    n_h = orders.size
     n = max(4096, 1 << int(np.ceil(np.log2(max(POINTS_PER_PERIOD * n_h, 1)))))
     angle = 2.0 * np.pi * np.arange(n + 1) / n
     table = np.zeros(n + 1)
-    for h, amp, ph in zip(harmonics.order, harmonics.amplitude_m_s, harmonics.phase_rad,
-                          strict=True):
+    for h, amp, ph in zip(orders, np.frombuffer(amplitude), np.frombuffer(phase), strict=True):
         table += amp * np.cos(h * angle + ph)
     table[n] = table[0]
+    table.flags.writeable = False
     return table

@@ -25,13 +25,14 @@ same mode, frequency and amplitude, and restart at phase 0 otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from typing import Any
 
 import numpy as np
 
 from emulator import kernel
-from emulator.capture import Capture
+from emulator.capture import Capture, Truth
 from emulator.disturbance import DiskHarmonics, disk_harmonics, revolution_table
 from emulator.errors import EmulatorError
 from emulator.factory import factory_controller
@@ -50,6 +51,19 @@ _EMPTY_I64 = np.empty(0, dtype=np.int64)
 _EMPTY_I16 = np.empty(0, dtype=np.int16)
 _NOISE_EDGE, _NOISE_SLOPE = kernel.noise_tables(kernel.gauss_table())
 _STAT_NAMES = kernel.SATURATION_NAMES
+
+
+@functools.lru_cache(maxsize=32)
+def _factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointController:
+    """The factory controller of a format and scenario, designed once (the filter design and
+    its quantization cost as much as a millisecond of a run)."""
+    return factory_controller(fmt, scenario)
+
+
+def _fresh_factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointController:
+    """A private copy of the memoized factory controller (a drive's controller is its own)."""
+    c = _factory_controller(fmt, scenario)
+    return FixedPointController(c.sections.copy(), c.shifts.copy(), c.gain, c.fmt)
 
 
 class Drive:
@@ -88,7 +102,7 @@ class Drive:
         self._rpm = scenario.disk.rpm
         self._disk = -1
         self.set_disk(disk)
-        self._controller = factory_controller(self.fmt, scenario)
+        self._controller = _fresh_factory_controller(self.fmt, scenario)
         self._hist = np.zeros((self._controller.n_sections, 4), dtype=np.int64)
 
     # -- configuration --------------------------------------------------------------------
@@ -303,16 +317,11 @@ class Drive:
         theta0 = self._theta
         n_table = self._table.size - 1
         start_s = self.time_s
-        x0 = self._x.copy()
-        delay = self._pipe.size - 1
-        pending = np.roll(self._pipe, -(int(self._pipe_pos[0]) + 1))[:delay]
+        if record:     # what the truth arrays are replayed from
+            x0 = self._x.copy()
+            pending = np.roll(self._pipe, -(int(self._pipe_pos[0]) + 1))[:self._pipe.size - 1]
         stats_before = self._stats.copy()
         pos0 = theta0 / (2.0 * np.pi) * n_table
-        base = _EMPTY_I64
-        if ref.size or inj.size:
-            base = np.zeros(n, np.int64)
-            base += ref if ref.size else 0
-            base += inj if inj.size else 0
         dpos = h.rotation_hz * sc.tick_s * n_table
         pos_end = kernel.run_kernel(
             n, mode_code,
@@ -325,7 +334,7 @@ class Drive:
             c.sections, c.shifts, c.gain, self._hist, self.fmt.coef_frac,
             self.fmt.gain_frac + self.fmt.signal_frac,
             self._pipe, self._pipe_pos,
-            base, ol,
+            ref, inj, ol,
             record, out_vm, out_uf, out_dac,
             self._stats)
         self._theta = pos_end / n_table * 2.0 * np.pi
@@ -334,13 +343,12 @@ class Drive:
         if new_stats.any():
             log.info("saturation during %s run: %s", mode,
                      dict(zip(_STAT_NAMES, new_stats.tolist(), strict=True)))
+        misses = int(self._stats[kernel.STAT_PREDICTION_MISS]
+                     - stats_before[kernel.STAT_PREDICTION_MISS])
+        if misses:
+            log.debug("%d v_m code predictions corrected during %s run", misses, mode)
         if not record:
             return None
-        applied = np.concatenate([pending, out_dac[:max(n - delay, 0)]])[:n]
-        out_vd, out_vf, out_i, out_x = (np.empty(n) for _ in range(4))
-        kernel.disturbance(self._table, pos0, dpos, out_vd)
-        kernel.replay_plant(x0, applied, p.ad3, p.bd3, p.ad2, p.bd2, p.k, p.current_limit_a,
-                            sc.dac_lsb_v, out_vf, out_i, out_x)
         lsb16 = sc.vm_lsb_m_s / (1 << self.fmt.signal_frac)
         codes = {
             "vm": out_vm, "uf": out_uf,
@@ -348,8 +356,9 @@ class Drive:
             "inj": inj if inj.size else np.zeros(n, np.int32),
             "dac": out_dac,
         }
-        truth = {
-            "vd": out_vd, "vf": out_vf, "current": out_i, "xf": out_x,
+        plant = functools.partial(_replay_plant, x0, pending, out_dac, p, sc.dac_lsb_v)
+        disk = functools.partial(_replay_disturbance, self._table, pos0, dpos, n)
+        truth = Truth({
             "vd_harmonics": {
                 "order": h.order.copy(),
                 "frequency_hz": h.frequency_hz,
@@ -359,11 +368,28 @@ class Drive:
             "rpm": self._rpm, "disk": self._disk,
             "bias_m_s": d.bias_mm_s * 1e-3, "noise_m_s": d.noise_mm_s * 1e-3,
             "saturation": dict(zip(_STAT_NAMES, new_stats.tolist(), strict=True)),
-        }
+        }, {"vd": disk, "vf": plant, "current": plant, "xf": plant})
         lsb = {"vm": sc.vm_lsb_m_s, "uf": sc.uf_lsb_v, "vr": lsb16, "inj": lsb16,
                "dac": sc.dac_lsb_v}
         return Capture(rate_hz=sc.dsp.loop_rate_hz, codes=codes, lsb=lsb, truth=truth,
                        start_s=start_s, mode=mode, meta=meta)
+
+
+def _replay_plant(x0: np.ndarray, pending: np.ndarray, dac: np.ndarray, p: Any,
+                  dac_lsb_v: float) -> dict[str, np.ndarray]:
+    """The per-tick physics truth of a run: ``vf`` (m/s), ``current`` (A), ``xf`` (m)."""
+    vf, current, xf = (np.empty(dac.size) for _ in range(3))
+    kernel.replay_plant(x0, pending, dac, p.ad3, p.bd3, p.ad2, p.bd2, p.k, p.current_limit_a,
+                        dac_lsb_v, vf, current, xf)
+    return {"vf": vf, "current": current, "xf": xf}
+
+
+def _replay_disturbance(table: np.ndarray, pos0: float, dpos: float,
+                        n: int) -> dict[str, np.ndarray]:
+    """The per-tick disturbance truth of a run: ``vd`` (m/s)."""
+    vd = np.empty(n)
+    kernel.disturbance(table, pos0, dpos, vd)
+    return {"vd": vd}
 
 
 def simulate(scenario: Scenario, seconds: float, mode: str = "regulate", *, disk: int = 0,

@@ -314,16 +314,18 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
 
 
 @njit(cache=True)
-def replay_plant(x, applied, ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb,
+def replay_plant(x, pending, dac, ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb,
                  out_vf, out_i, out_x):
-    """The physics truth of a run from its held DAC codes, as the kernel computed it.
+    """The physics truth of a run, recomputed from its DAC codes as the kernel ran it.
 
     Parameters
     ----------
     x : float64[3]
         ``[i_c, q, w]`` at the first tick (not changed).
-    applied : int array [n]
-        DAC code held over each tick.
+    pending : int array [delay_ticks]
+        The codes in the delay line at the first tick, in the order they are held.
+    dac : int16[n]
+        The DAC code computed at each tick (held ``delay_ticks`` later).
     ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb
         As for :func:`run_kernel`.
     out_vf, out_i, out_x : float64[n]
@@ -336,8 +338,9 @@ def replay_plant(x, applied, ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb,
     b0_ = bd3[0] * dac_lsb
     b1_ = bd3[1] * dac_lsb
     b2_ = bd3[2] * dac_lsb
+    delay = pending.shape[0]
     out = not (-current_limit <= i_c <= current_limit)
-    for n in range(applied.shape[0]):
+    for n in range(out_vf.shape[0]):
         i_out = i_c
         if i_out > current_limit:
             i_out = current_limit
@@ -346,10 +349,10 @@ def replay_plant(x, applied, ad3, bd3, ad2, bd2, k_act, current_limit, dac_lsb,
         out_vf[n] = k_act * w
         out_i[n] = i_out
         out_x[n] = k_act * q
+        u = np.float64(pending[n]) if n < delay else np.float64(dac[n - delay])
         i_c, q, w, _, out, _ = _plant_step(
-            i_c, q, w, np.float64(applied[n]), out, ad3[0, 0], ad3[1, 0], ad3[1, 1],
-            ad3[1, 2], ad3[2, 0], ad3[2, 1], ad3[2, 2], b0_, b1_, b2_, ad2, bd2,
-            current_limit)
+            i_c, q, w, u, out, ad3[0, 0], ad3[1, 0], ad3[1, 1], ad3[1, 2], ad3[2, 0],
+            ad3[2, 1], ad3[2, 2], b0_, b1_, b2_, ad2, bd2, current_limit)
 
 
 # The board's format, compiled into the fast closed-loop variant as constants.
@@ -377,8 +380,8 @@ def _sat32(v: int, stats: np.ndarray) -> int:
 
 
 @njit(cache=True, inline="always")
-def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, out_dac, st,
-                 cst, sections, shifts, hist, pipe, ad2, bd2, stats):
+def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
+                 out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats):
     """The serial tick loop of one block in the closed loop: v_m ADC, DSP, delay line,
     physics. ``st`` is the loop state tuple, ``cst`` the constants; returns the new state.
     ``fast`` (a constant): one section, ``delay_ticks = 1`` and the board's format, with
@@ -411,10 +414,12 @@ def _closed_body(m, fast, has_base, base_b, pre_vm, applied_b, record, out_vm, o
             stats[STAT_VM_CLIP] += 1
         # -- DSP: e = sat32(r + inj - ((c - ADC_OFFSET) << 16)) -------------------------------
         base = off16
-        if has_base:
-            base += base_b[k]
+        if has_ref:
+            base += ref_b[k]
+        if has_inj:
+            base += inj_b[k]
         e = base - (c << SIGNAL_FRAC)
-        if has_base or not fast:      # without a reference e cannot leave int32 (fast: <= 15 bits)
+        if has_ref or has_inj or not fast:   # else e stays in int32 (fast: ADC <= 15 bits)
             e = _sat32(e, stats)
         # section 0 with its coefficients and history in registers, further sections from
         # the arrays
@@ -512,28 +517,29 @@ def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, 
 # One compiled function per loop variant (the flags above are constants in each).
 
 @njit(cache=True)
-def _closed_fast(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst, sections,
-                 shifts, hist, pipe, ad2, bd2, stats):
+def _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
+                 sections, shifts, hist, pipe, ad2, bd2, stats):
     """Closed loop, fast variant, v_r = inj = 0 (regulate)."""
-    return _closed_body(m, True, False, base_b, pre_vm, applied_b, record, out_vm, out_dac,
-                        st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+    return _closed_body(m, True, False, False, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
+                        out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
 
 
 @njit(cache=True)
-def _closed_fast_ref(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
+def _closed_fast_ref(m, ref_b, inj_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
                      sections, shifts, hist, pipe, ad2, bd2, stats):
-    """Closed loop, fast variant, with a reference or an injection."""
-    return _closed_body(m, True, True, base_b, pre_vm, applied_b, record, out_vm, out_dac,
-                        st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+    """Closed loop, fast variant, with a reference or an injection (either may be empty)."""
+    return _closed_body(m, True, ref_b.shape[0] > 0, inj_b.shape[0] > 0, ref_b, inj_b, pre_vm,
+                        applied_b, record, out_vm, out_dac, st, cst, sections, shifts, hist,
+                        pipe, ad2, bd2, stats)
 
 
 @njit(cache=True)
-def _closed_any(m, base_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst, sections,
-                shifts, hist, pipe, ad2, bd2, stats):
-    """Closed loop, any controller, delay and format (``base_b`` empty: no reference)."""
-    return _closed_body(m, False, base_b.shape[0] > 0, base_b, pre_vm, applied_b, record,
-                        out_vm, out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2,
-                        stats)
+def _closed_any(m, ref_b, inj_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
+                sections, shifts, hist, pipe, ad2, bd2, stats):
+    """Closed loop, any controller, delay and format (``ref_b``, ``inj_b`` may be empty)."""
+    return _closed_body(m, False, ref_b.shape[0] > 0, inj_b.shape[0] > 0, ref_b, inj_b, pre_vm,
+                        applied_b, record, out_vm, out_dac, st, cst, sections, shifts, hist,
+                        pipe, ad2, bd2, stats)
 
 
 @njit(cache=True)
@@ -553,7 +559,7 @@ def run_kernel(n_ticks, mode,
                vm_lsb, uf_lsb, dac_lsb, adc_bits, dac_bits,
                sections, shifts, gain, hist, coef_frac, out_shift,
                pipe, pipe_pos,
-               base, ol_dac,
+               ref, inj, ol_dac,
                record, out_vm, out_uf, out_dac,
                stats):
     """Advance the drive by ``n_ticks`` ticks. Returns the disk position (table units) at the end.
@@ -592,8 +598,8 @@ def run_kernel(n_ticks, mode,
         Coefficient fractional bits; ``gain_frac + signal_frac``.
     pipe : int64[delay_ticks + 1], *state*; pipe_pos : int64[1], *state*
         DAC delay line and its write index.
-    base : int64[n_ticks] or empty
-        Reference plus injection in v_m LSB << 16 (empty: zero), closed loop.
+    ref, inj : int32[n_ticks] or empty
+        Reference and injection in v_m LSB << 16 (empty: zero).
     ol_dac : int64[n_ticks] or empty
         DAC codes in ``MODE_OPENLOOP``.
     record : bool
@@ -642,7 +648,7 @@ def run_kernel(n_ticks, mode,
     pre_vm = np.empty(BLOCK)
     noise_uf = np.empty(BLOCK)
     applied_b = np.empty(BLOCK, dtype=np.int64)
-    has_base = base.shape[0] > 0
+    has_ref = ref.shape[0] > 0 or inj.shape[0] > 0
     fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
             and out_shift == FAST_OUT_SHIFT and adc_bits <= 15)
     for n0 in range(0, n_ticks, BLOCK):
@@ -652,18 +658,19 @@ def run_kernel(n_ticks, mode,
                             noise_uf)
         ovm = out_vm[n0:n0 + m]
         odac = out_dac[n0:n0 + m]
-        base_b = base[n0:n0 + m]
+        ref_b = ref[n0:n0 + m]
+        inj_b = inj[n0:n0 + m]
         if mode != MODE_CLOSED:
             st = _open(m, ol_dac[n0:n0 + m], pre_vm, applied_b, record, ovm, odac, st, cst,
                        pipe, ad2, bd2, stats)
         elif not fast:
-            st = _closed_any(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
+            st = _closed_any(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st, cst,
                              sections, shifts, hist, pipe, ad2, bd2, stats)
-        elif has_base:
-            st = _closed_fast_ref(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
-                                  sections, shifts, hist, pipe, ad2, bd2, stats)
+        elif has_ref:
+            st = _closed_fast_ref(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st,
+                                  cst, sections, shifts, hist, pipe, ad2, bd2, stats)
         else:
-            st = _closed_fast(m, base_b, pre_vm, applied_b, record, ovm, odac, st, cst,
+            st = _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st, cst,
                               sections, shifts, hist, pipe, ad2, bd2, stats)
         stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, noise_uf_on, dac_to_uf,
                                          uf_offset, adc_lo, adc_hi, record,

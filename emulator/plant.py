@@ -27,6 +27,7 @@ stands still and the equations above reduce to eq. (1) around the sled's positio
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,13 +93,18 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
     return E[:n, :n], E[:n, n]
 
 
+@functools.lru_cache(maxsize=64)
 def zoh_matrices(scenario: Scenario, sled: bool = False) -> PlantMatrices:
     """Exact ZOH discretization at the loop rate (matrix exponential of the augmented system);
-    ``sled=True``: the seek-mode plant with lens-shift compensation."""
+    ``sled=True``: the seek-mode plant with lens-shift compensation.
+
+    Memoized per (scenario, sled); the arrays are read-only, as they are shared."""
     A, B, _ = continuous_state_space(scenario, sled)
     dt = scenario.tick_s
     ad3, bd3 = _zoh(A, B, dt)
     ad2, bd2 = _zoh(A[1:, 1:], np.array([0.0, 1.0]), dt)
+    for m in (ad3, bd3, ad2, bd2):
+        m.flags.writeable = False
     return PlantMatrices(ad3=ad3, bd3=bd3, drv_a=float(ad3[0, 0]), drv_b=float(bd3[0]),
                          ad2=ad2, bd2=bd2, k=scenario.actuator.k,
                          current_limit_a=scenario.driver.current_limit_a)
