@@ -1,69 +1,136 @@
-"""Benchmark of the emulator's physics kernel: ``python -m tests.benchmarks.kernel``.
+"""Benchmark of the emulator's physics kernel and API: ``python -m tests.benchmarks.kernel``.
 
-Prints the JIT compile time (a fresh, uncached compile of the kernel) and the real-time
-factor (simulated seconds per wall second) of 1 s of ``regulate`` at the scenario's loop rate
-(500 kHz by default), on one core: best and median of several repetitions, without and with
-recording the capture arrays.
+Real-time factors (simulated seconds per wall second) of 1 s of ``regulate`` at the
+scenario's loop rate (500 kHz by default) on one core, best and median of ``--repeats`` runs:
+
+* ``kernel``: ``Drive.run(n, "regulate", record=False)``, the tick loop alone;
+* ``simulate``: ``emulator.simulate(scenario, 1.0, mode="regulate")``, what users and tests
+  call: a fresh drive, the run and the capture it returns (codes recorded; the truth arrays
+  are computed when first read);
+* ``simulate_truth``: the same with every per-tick truth array read once;
+* ``kernel_quiet``: the kernel without converter noise.
+
+Also the JIT compile time of a fresh process with an empty numba cache, and the start-up of a
+fresh process with the cache in place (that the cache is used). The 1-minute load average is
+printed with the figures: other jobs on the machine slow every one of them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
 
-import numba
+from emulator import Drive, Scenario, simulate
 
-import emulator.kernel as kernel
-from emulator import Drive, Scenario
+#: The targets of the issue "Faults, speed and scale" (real-time factors).
+TARGETS = {"kernel_rtf": 300.0, "simulate_rtf": 200.0}
 
-
-def fresh_compile_seconds() -> float:
-    """Compile the kernel's Python source anew (no on-disk cache) and time it."""
-    dispatcher = numba.njit(cache=False, error_model="numpy")(kernel.run_kernel.py_func)
-    drive = Drive(Scenario.default())
-    real = kernel.run_kernel
-    kernel.run_kernel = dispatcher
-    try:
-        t0 = time.perf_counter()
-        drive.run(1, "regulate", record=False)
-        return time.perf_counter() - t0
-    finally:
-        kernel.run_kernel = real
+_FIRST_RUN = ("import time; from emulator import Drive, Scenario; d = Drive(Scenario.default()); "
+              "t0 = time.perf_counter(); d.run(1, 'regulate', record=False); "
+              "d.run(1, 'regulate'); print(time.perf_counter() - t0)")
 
 
-def realtime_factor(scenario: Scenario, seconds: float, repeats: int, record: bool,
-                    mode: str = "regulate") -> tuple[float, float]:
-    """(best, median) simulated seconds per wall second."""
-    drive = Drive(scenario)
-    drive.run(10, mode, record=False)                # load the cached machine code
-    n = round(seconds * scenario.dsp.loop_rate_hz)
+def first_run_seconds(fresh_cache: bool) -> float:
+    """Wall time (s) of the first closed-loop runs in a new process: with ``fresh_cache`` the
+    numba cache is an empty folder (a full JIT compile), else the usual cache (a load)."""
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as cache:
+        if fresh_cache:
+            env["NUMBA_CACHE_DIR"] = cache
+        out = subprocess.run([sys.executable, "-c", _FIRST_RUN], env=env, check=True,
+                             capture_output=True, text=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def _walls(run: Callable[[], object], repeats: int) -> list[float]:
     walls = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        drive.run(n, mode, record=record)
+        run()
         walls.append(time.perf_counter() - t0)
+    return walls
+
+
+def realtime_factors(run: Callable[[], object], seconds: float,
+                     repeats: int) -> tuple[float, float]:
+    """(best, median) simulated seconds per wall second of ``run``, which simulates
+    ``seconds``."""
+    walls = _walls(run, repeats)
     return seconds / min(walls), seconds / statistics.median(walls)
+
+
+def measure(seconds: float = 1.0, repeats: int = 3) -> dict[str, float]:
+    """All figures of the benchmark as a dict (real-time factors, seconds, load)."""
+    sc = Scenario.default()
+    quiet = sc.replace(disk={"noise_mm_s": 0.0}, adc={"uf_noise_v": 0.0})
+    n = round(seconds * sc.dsp.loop_rate_hz)
+    simulate(sc, 0.01, mode="regulate")            # load the cached machine code
+    out: dict[str, float] = {}
+    for key, scenario in (("kernel", sc), ("kernel_quiet", quiet)):
+        drive = Drive(scenario)
+        drive.run(10, "regulate", record=False)
+        best, median = realtime_factors(lambda d=drive: d.run(n, "regulate", record=False),
+                                        seconds, repeats)
+        out[f"{key}_rtf"], out[f"{key}_rtf_median"] = best, median
+
+    def with_truth() -> None:
+        cap = simulate(sc, seconds, mode="regulate")
+        for key in ("vd", "vf", "current", "xf"):
+            cap.truth[key]
+
+    best, median = realtime_factors(lambda: simulate(sc, seconds, mode="regulate"), seconds,
+                                    repeats)
+    out["simulate_rtf"], out["simulate_rtf_median"] = best, median
+    best, median = realtime_factors(with_truth, seconds, repeats)
+    out["simulate_truth_rtf"], out["simulate_truth_rtf_median"] = best, median
+    out["ns_per_tick_kernel"] = 1e9 / (out["kernel_rtf"] * sc.dsp.loop_rate_hz)
+    out["ns_per_tick_simulate"] = 1e9 / (out["simulate_rtf"] * sc.dsp.loop_rate_hz)
+    out["load_1min"] = os.getloadavg()[0]
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=1.0)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per run")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per figure (best, median)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--no-compile", action="store_true",
+                        help="skip the two fresh-process start-up measurements")
     args = parser.parse_args(argv)
-    sc = Scenario.default()
-    print(f"JIT compile (fresh, uncached): {fresh_compile_seconds():.2f} s")
-    rate_khz = sc.dsp.loop_rate_hz / 1e3
-    for label, scenario, record in [
-        ("regulate", sc, False),
-        ("regulate, capture recorded", sc, True),
-        ("regulate, no noise", sc.replace(disk={"noise_mm_s": 0.0}, adc={"uf_noise_v": 0.0}),
-         False),
-    ]:
-        best, median = realtime_factor(scenario, args.seconds, args.repeats, record)
-        print(f"{label:28s} {args.seconds:g} s at {rate_khz:g} kHz: real-time factor "
-              f"{best:6.1f}x best, {median:6.1f}x median "
-              f"({1e9 / (best * sc.dsp.loop_rate_hz):.1f} ns per tick)")
+    load_before = os.getloadavg()[0]
+    figures = measure(args.seconds, args.repeats)
+    if not args.no_compile:
+        figures["jit_compile_s"] = first_run_seconds(fresh_cache=True)
+        figures["jit_cached_s"] = first_run_seconds(fresh_cache=False)
+    figures["load_1min_before"] = load_before
+    figures["repeats"] = args.repeats
+    figures["seconds"] = args.seconds
+    if args.json:
+        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v
+                          for k, v in figures.items()}))
+        return
+    rate_khz = Scenario.default().dsp.loop_rate_hz / 1e3
+    print(f"{args.seconds:g} s of regulate at {rate_khz:g} kHz, best and median of "
+          f"{args.repeats} (load {load_before:.2f} before, {figures['load_1min']:.2f} after)")
+    for key, label in (("kernel", "kernel, no recording"),
+                       ("simulate", "simulate() with its capture"),
+                       ("simulate_truth", "simulate(), truth arrays read"),
+                       ("kernel_quiet", "kernel, no noise")):
+        best, median = figures[f"{key}_rtf"], figures[f"{key}_rtf_median"]
+        target = TARGETS.get(f"{key}_rtf")
+        mark = f"   target {target:g}x: {'met' if best >= target else 'NOT met'}" if target else ""
+        print(f"  {label:31s} {best:6.1f}x best {median:6.1f}x median "
+              f"({1e9 / (best * rate_khz * 1e3):5.1f} ns per tick){mark}")
+    if not args.no_compile:
+        print(f"  JIT compile, empty cache        {figures['jit_compile_s']:.2f} s; "
+              f"with the cache {figures['jit_cached_s']:.2f} s")
 
 
 if __name__ == "__main__":
