@@ -13,21 +13,29 @@ scenario's loop rate (500 kHz by default) on one core, best and median of ``--re
 Also the JIT compile time of a fresh process with an empty numba cache, and the start-up of a
 fresh process with the cache in place (that the cache is used). The 1-minute load average is
 printed with the figures: other jobs on the machine slow every one of them.
+
+One core: BLAS gets one thread here (set before numpy loads). The scenario set-up calls scipy
+(matrix exponential, filter design), whose BLAS worker threads otherwise go on competing with
+the tick loop for this machine's two cores (measured: a 4.7 ms second becomes 8.7 ms).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import statistics
-import subprocess
-import sys
-import tempfile
-import time
-from collections.abc import Callable
 
-from emulator import Drive, Scenario, simulate
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+from emulator import Drive, Scenario, simulate  # noqa: E402
 
 #: The targets of the issue "Faults, speed and scale" (real-time factors).
 TARGETS = {"kernel_rtf": 300.0, "simulate_rtf": 200.0}
