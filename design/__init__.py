@@ -5,7 +5,13 @@ configuration.
 """
 
 from design.config import DesignConfig, Implementation, SynthesisOptions
-from design.errors import ConfigError, DesignError, InfeasibleError, VerificationError
+from design.errors import (
+    ConfigError,
+    DesignError,
+    InfeasibleError,
+    SynthesisFailure,
+    VerificationError,
+)
 from design.plant import Actuator, Bounds, NormBounded, Plant
 from design.synthesis import SynthesisResult, riccati_cross_check, synthesize
 from design.verify import LoopCheck, Verification, verify
@@ -22,6 +28,7 @@ __all__ = [
     "NormBounded",
     "Plant",
     "SynthesisOptions",
+    "SynthesisFailure",
     "SynthesisResult",
     "Verification",
     "VerificationError",

@@ -16,3 +16,8 @@ class InfeasibleError(DesignError):
 
 class VerificationError(DesignError):
     """A controller failed an independent check (poles, H-infinity norm, fixed point)."""
+
+
+class SynthesisFailure(DesignError):
+    """The synthesis LMI was solved but no controller could be recovered and certified from it
+    (a numerical failure, not an infeasible requirement)."""

@@ -226,7 +226,8 @@ def weighted_sensitivity_peak(loop: DiscreteLoop, weight: control.LTI,
     evaluated at ``s = j 2 pi f`` below Nyquist.
     """
     if f_hz is None:
-        f_hz = sweep_grid(loop.fmt.loop_rate_hz)
+        # DC too: there S = 1 (the plant's zero), and the supremum may sit there
+        f_hz = np.concatenate([[0.0], sweep_grid(loop.fmt.loop_rate_hz)])
     w = np.squeeze(weight(2j * np.pi * f_hz))
     ws = np.abs(w * loop.sensitivity(f_hz))
     i = int(np.argmax(ws))

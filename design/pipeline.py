@@ -57,6 +57,8 @@ class DesignResult:
             "controller": {
                 "num": np.ravel(c.num[0][0]).tolist(), "den": np.ravel(c.den[0][0]).tolist(),
                 "order": int(r.order), "gamma": float(r.gamma), "lambda": float(r.lam),
+                "multipliers": [float(x) for x in r.scales],
+                "floor": float(r.floor),
                 "robust_gamma_worst": float(r.robust_gamma_worst),
                 "gamma_w": float(r.gamma_w),
                 "crossover_hz": [float(f) for f in r.crossover_hz],
@@ -65,6 +67,14 @@ class DesignResult:
                 "peak_controller_gain": float(r.peak_controller_gain),
                 "state_space": {"A": ss.A.tolist(), "B": ss.B.tolist(), "C": ss.C.tolist(),
                                 "D": ss.D.tolist()},
+            },
+            "unmodelled": None if r.modes is None else {
+                "loops": int(r.modes.cases), "stable": bool(r.modes.all_stable),
+                "worst_phase_margin_deg": _finite_or_none(r.modes.worst_phase_margin_deg),
+                "worst_gain_margin_db": _finite_or_none(r.modes.worst_gain_margin_db),
+                "worst_case": r.modes.worst_case, "max_t_band": float(r.modes.max_t_band),
+                "min_phase_margin_deg": float(r.modes.min_phase_margin_deg),
+                "passed": bool(r.modes.passed),
             },
             "discrete": {
                 "rate_hz": q.fmt.loop_rate_hz, "prewarp_hz": self.prewarp_hz,

@@ -28,9 +28,10 @@ The search
    and its states balanced on the nominal problem first; the three uncertainty channels are
    then split evenly in *those* coordinates (``|H_c| = |[E_c F_c]|``), so a common multiplier
    weighs them alike.
-2. **Scalar lambda** over ``options.lambda_decades`` decades centred on ``floor^2`` (the weight
-   the performance input carries at the optimum; the channels are unit-balanced, so this is
-   the problem's own scale): a one-per-decade grid, then golden section on log10 lambda.
+2. **Scalar lambda** over ``options.lambda_decades`` decades centred on the problem's own
+   scale (:meth:`_Search.centre`: what each channel feeds into the performance output against
+   what the disturbance feeds into it, for the nominal H-infinity controller): a grid two
+   decades apart, then parabolic refinement in log10 lambda around the best point.
 3. **Per-channel multipliers** (the D-scales of mu-synthesis, constant because the uncertainty
    is real and parametric): from the best scalar point, alternate the synthesis LMI at fixed
    scales and the analysis LMI at the fixed (recovered, conditioned) controller, which returns
@@ -72,7 +73,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from design.config import SynthesisOptions
-from design.errors import DesignError, InfeasibleError, VerificationError
+from design.errors import DesignError, InfeasibleError, SynthesisFailure, VerificationError
 from design.lmi import (
     AnalysisLmi,
     ClosedLoop,
@@ -85,7 +86,7 @@ from design.lmi import (
     solve_hinf_lmi,
     state_balancing,
 )
-from design.plant import Plant
+from design.plant import Bounds, Plant
 from design.unmodelled import Cover
 from design.verify import ModeSweep, Verification, mode_sweep, verify
 
@@ -95,7 +96,6 @@ __all__ = ["Channels", "LambdaPoint", "ScalePoint", "RiccatiCheck", "SynthesisRe
 
 log = logging.getLogger(__name__)
 
-_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 def weight_floor(weight: control.TransferFunction) -> float:
@@ -436,8 +436,9 @@ class SynthesisResult:
 
     @property
     def gamma_over_floor(self) -> float:
-        """Guaranteed gamma relative to the floor ``|W(0)|`` [-]."""
-        return self.gamma / self.floor
+        """Guaranteed gamma relative to the floor ``|W(0)|`` [-] (inf for a weight that
+        vanishes at DC, where the floor says nothing)."""
+        return self.gamma / self.floor if self.floor > 0.0 else math.inf
 
     def tf(self) -> control.TransferFunction:
         """The controller as a transfer function (V per m/s)."""
@@ -507,28 +508,36 @@ class _Search:
 
     def scalar(self) -> float:
         """Best scalar lambda over ``lambda_decades`` decades centred on :meth:`centre`: a grid
-        two decades apart, then golden section on log10 lambda inside the best bracket."""
+        two decades apart, then a parabola in log10 lambda through the best point and its two
+        neighbours, evaluated at its vertex (and repeated while it improves, down to
+        ``lambda_tolerance``). The multiplier alternation that follows refines the channels
+        one by one, so the scalar point need not be polished further."""
         o = self.options
         mid = math.log10(self.centre())
         half = o.lambda_decades / 2
-        grid = mid + np.linspace(-half, half, int(round(o.lambda_decades / 2)) + 1)
-        vals = [self.gamma_of(10.0**x) for x in grid]
-        if not np.isfinite(vals).any():
+        xs = list(mid + np.linspace(-half, half, int(round(o.lambda_decades / 2)) + 1))
+        ys = [self.gamma_of(10.0**x) for x in xs]
+        if not np.isfinite(ys).any():
             raise InfeasibleError(f"the robust LMI is infeasible for every lambda in "
-                                  f"[1e{grid[0]:.1f}, 1e{grid[-1]:.1f}]")
-        i = int(np.argmin(vals))
-        a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-        c, d = b - _GOLDEN * (b - a), a + _GOLDEN * (b - a)
-        fc, fd = self.gamma_of(10.0**c), self.gamma_of(10.0**d)
-        while b - a > o.lambda_tolerance:
-            if fc <= fd:
-                b, d, fd = d, c, fc
-                c = b - _GOLDEN * (b - a)
-                fc = self.gamma_of(10.0**c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + _GOLDEN * (b - a)
-                fd = self.gamma_of(10.0**d)
+                                  f"[1e{xs[0]:.1f}, 1e{xs[-1]:.1f}]")
+        for _ in range(3):
+            order = np.argsort(xs)
+            x, y = np.asarray(xs)[order], np.asarray(ys)[order]
+            i = int(np.argmin(y))
+            if i in (0, x.size - 1) or not np.all(np.isfinite(y[i - 1:i + 2])):
+                break  # the best sits at an edge of what is finite: the grid has said it
+            (a, b, c), (fa, fb, fc) = x[i - 1:i + 2], y[i - 1:i + 2]
+            den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+            if den == 0.0:
+                break
+            v = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
+            v = float(np.clip(v, a, c))
+            if min(abs(v - xx) for xx in xs) < o.lambda_tolerance:
+                break
+            xs.append(v)
+            ys.append(self.gamma_of(10.0**v))
+            if not ys[-1] < fb:
+                break
         best = min(self.lambda_history, key=lambda p: p.gamma)
         log.info("lambda search around %.3g: lambda = %.4g, gamma = %.5g (%d LMIs)",
                  10.0**mid, best.lam, best.gamma, len(self.lambda_history))
@@ -571,7 +580,7 @@ class _Search:
         try:
             ana = self.analysis.solve(loop)
         except InfeasibleError as exc:
-            log.warning("analysis of the controller at scales %s failed: %s", scales, exc)
+            log.info("analysis of the controller at scales %s failed: %s", scales, exc)
             self.scale_history.append(ScalePoint(scales, sol.gamma, math.inf, False))
             return None, None
         gamma = self.certify(loop, ana.gamma, ana.multipliers)
@@ -591,7 +600,33 @@ class _Search:
 
     def refine(self, scales: np.ndarray) -> _Candidate:
         """Alternate synthesis and analysis from ``scales`` (the D-scale iteration), until the
-        certified gamma improves by less than ``dscale_tolerance``."""
+        certified gamma improves by less than ``dscale_tolerance``.
+
+        If no step from ``scales`` gives a stable, certified controller (the recovery can fail
+        on a badly conditioned point), the next best scalar points of the search are tried.
+
+        Raises
+        ------
+        SynthesisFailure
+            No starting point gave one.
+        """
+        starts = [np.asarray(scales, dtype=float)]
+        finite = sorted((p for p in self.lambda_history if math.isfinite(p.gamma)),
+                        key=lambda p: p.gamma)
+        starts += [np.full(self.problem.m, p.lam) for p in finite[:4]
+                   if not np.allclose(np.full(self.problem.m, p.lam), scales)]
+        for start in starts[:3]:
+            best = self._refine_from(start)
+            if best is not None:
+                return best
+            log.info("no certified controller from scales %s; trying the next point", start)
+        gammas = ", ".join(f"{p.gamma:.4g}" for p in finite[:3]) or "none finite"
+        raise SynthesisFailure(
+            "the synthesis LMI was solved (best gammas " + gammas + ") but no stable, "
+            "certified controller could be recovered from it: a numerical failure, not an "
+            "infeasible requirement (try [synthesis] coupling_margin 1e-2)")
+
+    def _refine_from(self, scales: np.ndarray) -> _Candidate | None:
         o = self.options
         best: _Candidate | None = None
         lam = float(scales[0]) if np.all(scales == scales[0]) else None
@@ -599,8 +634,8 @@ class _Search:
         for _ in range(o.dscale_iterations):
             try:
                 cand, new = self.step(scales, sol)
-            except InfeasibleError as exc:
-                log.warning("synthesis at scales %s failed: %s", scales, exc)
+            except InfeasibleError as exc:  # the best so far stands
+                log.info("synthesis at scales %s failed: %s", scales, exc)
                 break
             sol = None
             if cand is not None and best is None:
@@ -615,9 +650,6 @@ class _Search:
             if new is None:
                 break
             scales = new
-        if best is None:
-            raise InfeasibleError("no stable, certified controller came out of the synthesis "
-                                  "at any multiplier tried")
         return best
 
 
@@ -654,12 +686,16 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     options = options or SynthesisOptions()
     _check_weight(weight)
     floor = weight_floor(weight)
+    if floor >= 1.0:  # no controller meets ||W S|| < 1: say so instead of designing
+        raise InfeasibleError(diagnose(plant, weight, options, floor))
     channels = channels_for(plant, options)
     problem = SynthesisProblem(plant, weight, channels, options.time_scale_rad_s)
     search = _Search(problem, options, floor)
     try:
         lam = search.scalar()
         best = search.refine(np.full(problem.m, lam))
+    except SynthesisFailure:
+        raise
     except InfeasibleError as exc:
         raise InfeasibleError(f"{exc}; {diagnose(plant, weight, options, floor)}") from exc
     lambda_history, scale_history = search.lambda_history, search.scale_history
@@ -689,37 +725,59 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
 
 def diagnose(plant: Plant, weight: control.TransferFunction, options: SynthesisOptions,
              floor: float | None = None) -> str:
-    """Which requirement binds, and by how much: the floor, the nominal problem, the box, the
-    unmodelled dynamics (one LMI each, cheapest first). A sentence for an error message."""
+    """Which requirement binds, and by how much. A sentence for an error message.
+
+    Cheapest first: the floor ``|W(0)|``; the nominal plant alone (no uncertainty, no board
+    channels); the coefficient box (scalar lambda); then the unmodelled dynamics. For the
+    first one that fails ``gamma < 1``, the factor ``c`` by which ``W`` must shrink so that it
+    passes is found by bisection on ``W / c`` (a tolerance ``c`` times looser does that for a
+    weight fitted to L_min, which scales as ``1 / v_emx``).
+    """
     floor = weight_floor(weight) if floor is None else floor
     if floor >= 1.0:
         return (f"the weight binds at DC: |W(0)| = {floor:.3g} >= 1 and S(0) = 1, so no "
                 f"controller meets it; lower W by a factor of at least {floor:.3g} (a looser "
                 "tolerance or a smaller disturbance estimate)")
-    steps = [("the nominal plant", Channels(), 1e-12)]
+    nominal_plant = Plant(plant.nominal, Bounds(0.0, 0.0, 0.0), plant.kv,
+                          plant.driver_cutoff_hz)
+    steps = [("the nominal plant", nominal_plant, Channels()),
+             ("the coefficient box", plant, Channels())]
     if options.implementable:
-        steps.append(("the coefficient box", Channels(), None))
-    results = []
-    for name, ch, lam in steps:
-        problem = SynthesisProblem(plant, weight, ch, options.time_scale_rad_s)
-        search = _Search(problem, options, floor)
+        steps.append(("the unmodelled dynamics", plant, channels_for(plant, options)))
+
+    def gamma(p: Plant, w: control.TransferFunction, ch: Channels) -> float:
+        search = _Search(SynthesisProblem(p, w, ch, options.time_scale_rad_s), options,
+                         weight_floor(w))
+        if p.bounds == Bounds(0.0, 0.0, 0.0):
+            return search.gamma_of(1.0)  # the channels are empty: lambda is immaterial
         try:
-            g = search.gamma_of(lam) if lam is not None else search.gamma_of(
-                search.scalar())
+            search.scalar()
         except InfeasibleError:
-            g = math.inf
-        results.append((name, g))
-        if not g < 1.0:
-            how = f"gamma {g:.3g}" if math.isfinite(g) else "infeasible"
-            return (f"{name} alone binds ({how}): relax the weight by a factor of "
-                    f"{g if math.isfinite(g) else 2.0:.3g} (a looser tolerance) or the "
-                    "uncertainty")
-    last = results[-1][1]
-    if options.implementable:
-        return (f"the box alone gives gamma {last:.3g}; the unmodelled high-frequency dynamics "
-                "([unmodelled]: band, q_max, mode_gain) bind: relax them or the weight")
-    return (f"the box binds (nominal gamma {results[0][1]:.3g}): shrink the uncertainty "
-            "bounds or relax the weight")
+            return math.inf
+        return min(pt.gamma for pt in search.lambda_history)
+
+    for name, p, ch in steps:
+        g = gamma(p, weight, ch)
+        if g < 1.0:
+            continue
+        lo, hi = 1.0, 2.0
+        while hi < 1e4 and not gamma(p, weight * (1.0 / hi), ch) < 1.0:
+            lo, hi = hi, hi * 4.0
+        for _ in range(6):
+            mid = math.sqrt(lo * hi)
+            if gamma(p, weight * (1.0 / mid), ch) < 1.0:
+                hi = mid
+            else:
+                lo = mid
+        what = {"the nominal plant": "the weight itself (the disturbance estimate and "
+                                     "[requirements])",
+                "the coefficient box": "the weight or the [uncertainty] bounds",
+                "the unmodelled dynamics": "the weight or [unmodelled] (band, q_max, "
+                                           "mode_gain)"}[name]
+        got = f"gamma {g:.3g}" if math.isfinite(g) else "no controller at all"
+        return (f"{name} binds ({got}): W must shrink by a factor of about {hi:.2g} to be met "
+                f"(a tolerance {hi:.2g} times looser); relax {what}")
+    return "every requirement is met on its own; the combination binds: relax the weight"
 
 
 def _check_weight(weight: control.TransferFunction) -> None:

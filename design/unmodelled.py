@@ -39,7 +39,7 @@ from scipy.optimize import minimize
 
 from design.errors import ConfigError, DesignError
 from design.plant import Actuator
-from design.weight_fit import real_root_log_mag, real_root_tf
+from design.weight_fit import real_root_log_mag, real_root_log_mag_jac, real_root_tf
 
 __all__ = ["UnmodelledDynamics", "Cover"]
 
@@ -171,7 +171,7 @@ class UnmodelledDynamics:
 
     def grid_hz(self, loop_rate_hz: float) -> np.ndarray:
         """The frequency grid of the cover fit: two decades below the band to Nyquist [Hz]."""
-        return np.geomspace(self.band_hz[0] / 100.0, 0.5 * loop_rate_hz, 500)
+        return np.geomspace(self.band_hz[0] / 100.0, 0.5 * loop_rate_hz, 300)
 
     def cover(self, actuator: Actuator, loop_rate_hz: float) -> Cover:
         """Fit ``W_T`` above ``(1 + cover_margin)`` times the envelope.
@@ -187,8 +187,11 @@ class UnmodelledDynamics:
         """
         f = self.grid_hz(loop_rate_hz)
         env = self.envelope(f, actuator)
-        w = 2.0 * np.pi * f
-        target = np.log((1.0 + self.cover_margin) * np.maximum(env, 1e-9))
+        # the optimizer sees every third point; the result is lifted onto the whole grid
+        w = 2.0 * np.pi * f[::3]
+        target = np.log((1.0 + self.cover_margin) * np.maximum(env[::3], 1e-9))
+        w_all = 2.0 * np.pi * f
+        target_all = np.log((1.0 + self.cover_margin) * np.maximum(env, 1e-9))
         n = self.cover_order
         bounds = [(None, None)] + [(math.log(2 * np.pi * f[0] / 100.0),
                                     math.log(2 * np.pi * f[-1] * 10.0))] * (2 * n)
@@ -200,23 +203,25 @@ class UnmodelledDynamics:
             theta0[0] = float(np.max(target - real_root_log_mag(theta0, n, w)))
             res = minimize(
                 lambda th: float(np.mean(real_root_log_mag(th, n, w))), theta0,
+                jac=lambda th: np.mean(real_root_log_mag_jac(th, n, w), axis=0),
                 method="SLSQP", bounds=bounds,
                 constraints=[{"type": "ineq",
-                              "fun": lambda th: real_root_log_mag(th, n, w) - target}],
+                              "fun": lambda th: real_root_log_mag(th, n, w) - target,
+                              "jac": lambda th: real_root_log_mag_jac(th, n, w)}],
                 options={"maxiter": 500, "ftol": 1e-10})
             th = res.x
             if not np.all(np.isfinite(th)):
                 continue
-            # lift onto the envelope if the optimizer stopped a hair inside it
+            # lift onto the envelope where the optimizer stopped inside it (or between points)
             th = th.copy()
-            th[0] += max(0.0, float(np.max(target - real_root_log_mag(th, n, w))))
+            th[0] += max(0.0, float(np.max(target_all - real_root_log_mag(th, n, w_all))))
             val = float(np.mean(real_root_log_mag(th, n, w)))
             if best is None or val < best[0]:
                 best = (val, th)
         if best is None:
             raise DesignError(f"no order-{n} cover of the unmodelled dynamics was found")
         weight = real_root_tf(best[1], n)
-        cover = Cover(weight, f, env, float(np.min(np.abs(np.squeeze(weight(1j * w))) /
+        cover = Cover(weight, f, env, float(np.min(np.abs(np.squeeze(weight(1j * w_all))) /
                                                     np.maximum(env, 1e-12))))
         log.info("unmodelled dynamics: cover of order %d, |W_T| %.3g at %.0f Hz, %.3g at %.0f "
                  "Hz", n, cover.magnitude([lo / 10])[0], lo / 10, cover.magnitude([lo])[0], lo)

@@ -440,7 +440,7 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
     acts = [("nominal", plant.nominal)] + [(f"vertex {i}", a)
                                            for i, a in enumerate(plant.vertices())]
     acts += [(f"actuator k = {a.k:.4g}", a) for a in extra_actuators]
-    base = np.geomspace(1.0, f_max_hz, 1500)
+    base = np.geomspace(1.0, f_max_hz, 700)
     Ac, Bc, Cc, Dc = (np.asarray(m, dtype=float) for m in (C.A, C.B, C.C, C.D))
     pade_num, pade_den = control.pade(unmodelled.delay_s, 3) if unmodelled.delay_s else ([1.], [1.])
     Ad, Bd, Cd, Dd = (np.atleast_2d(x) for x in scipy.signal.tf2ss(pade_num, pade_den))
@@ -448,6 +448,9 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
           if unmodelled.driver_cutoff_hz is not None else None)
     band_lo = unmodelled.band_hz[0]
     cr_base = _freqresp_ss(C, 2.0 * np.pi * base)
+    k = np.array([a.k for _, a in acts])
+    alpha = np.array([a.alpha for _, a in acts])
+    beta = np.array([a.beta for _, a in acts])
     worst_pm, worst_gm, worst_case, max_t = math.inf, math.inf, "", 0.0
     stable_all, first_unstable, cases = True, "", 0
     for q in unmodelled.q_values(unmodelled.sweep_q):
@@ -459,27 +462,28 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
             f = f[order]
             cr = np.concatenate([cr_base, _freqresp_ss(C, 2.0 * np.pi * local)])[order]
             lag = unmodelled.lag(f)
+            sp = 2j * np.pi * f[None, :]
+            rigid = sp * sp + alpha[:, None] * sp + beta[:, None]
+            P = plant.kv * k[:, None] * sp / rigid
+            wm = 2.0 * math.pi * fm
+            ratio = unmodelled.mode_gain * rigid / (sp * sp + (wm / q) * sp + wm * wm)
             for sign in (1.0, -1.0):
-                L = np.vstack([cr * plant.freqresp(f, a) * (
-                    1.0 + unmodelled.mode_ratio(f, a, fm, q, sign)) * lag for _, a in acts])
+                L = cr[None, :] * P * (1.0 + sign * ratio) * lag[None, :]
                 pms, gms = _margins(f, L)
                 mats = np.stack([_mode_loop_matrix(plant.kv, a, unmodelled, fm, q, sign, wc,
                                                    (Ad, Bd, Cd, Dd), (Ac, Bc, Cc, Dc))
                                  for _, a in acts])
                 poles_re = np.max(np.linalg.eigvals(mats).real, axis=1)
                 max_t = max(max_t, float(np.abs(L / (1.0 + L))[:, f >= band_lo / 2.0].max()))
-                for j, (name, _) in enumerate(acts):
-                    cases += 1
-                    if poles_re[j] < 0.0 and pms[j] >= worst_pm and stable_all:
-                        worst_gm = min(worst_gm, float(gms[j]))
-                        continue
-                    label = (f"{name}, mode {fm / 1e3:.2f} kHz Q {q:.3g} "
+                cases += len(acts)
+                for j in np.nonzero((poles_re >= 0.0) | (pms < worst_pm))[0]:
+                    label = (f"{acts[j][0]}, mode {fm / 1e3:.2f} kHz Q {q:.3g} "
                              f"{'in phase' if sign > 0 else 'anti-phase'}")
                     if poles_re[j] >= 0.0 and stable_all:
                         stable_all, first_unstable = False, label
                     if pms[j] < worst_pm:
                         worst_pm, worst_case = float(pms[j]), label
-                    worst_gm = min(worst_gm, float(gms[j]))
+                worst_gm = min(worst_gm, float(np.min(gms)))
     sweep = ModeSweep(cases, stable_all, worst_pm, worst_gm,
                       worst_case if stable_all else first_unstable, max_t,
                       unmodelled.min_phase_margin_deg)

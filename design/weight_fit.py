@@ -95,6 +95,16 @@ def real_root_log_mag(theta: np.ndarray, n_zeros: int, w: np.ndarray) -> np.ndar
             - np.sum(np.log(np.abs(s + np.exp(lp)[None, :])), axis=1))
 
 
+def real_root_log_mag_jac(theta: np.ndarray, n_zeros: int, w: np.ndarray) -> np.ndarray:
+    """Jacobian of :func:`real_root_log_mag` with respect to ``theta``, shape (len(w), len(theta)).
+
+    ``d ln|j w + a| / d ln a = a^2 / (w^2 + a^2)``."""
+    a = np.exp(theta[1:])[None, :]
+    d = a * a / (w[:, None] ** 2 + a * a)
+    d[:, n_zeros:] *= -1.0
+    return np.hstack([np.ones((w.size, 1)), d])
+
+
 def real_root_tf(theta: np.ndarray, n_zeros: int) -> control.TransferFunction:
     """The transfer function of a :func:`real_root_log_mag` parameter vector."""
     z, p = np.exp(theta[1:1 + n_zeros]), np.exp(theta[1 + n_zeros:])

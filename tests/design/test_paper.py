@@ -39,6 +39,20 @@ def test_papers_problem_has_a_controller_below_one_on_the_box(cfg, paper_mode):
     assert paper_mode.order <= 8
 
 
+def test_papers_problem_is_solved_at_its_floor(cfg, paper_mode):
+    """P(0) = 0 forces S(0) = 1, so no controller beats |W(0)| = 0.39925 on any plant; the
+    design must be verified within 0.5 % of it on the whole box and guaranteed within 6 %."""
+    floor = 1.07e7 / 2.68e7
+    tf = control.ss2tf(paper_mode.controller)
+    num, den = np.squeeze(tf.num[0][0]), np.squeeze(tf.den[0][0])
+    f = np.concatenate([[0.0], F])
+    worst = max(independent_ws_norm(num, den, *cfg.weight, a, cfg.plant.kv, f)
+                for a in cfg.plant.vertices() + cfg.plant.samples(200, seed=7))
+    assert floor * (1 - 1e-6) <= worst <= 1.005 * floor
+    assert floor <= paper_mode.gamma <= 1.06 * floor
+    assert paper_mode.robust_gamma_worst <= 1.005 * floor
+
+
 def test_papers_controller_16_on_the_box(cfg):
     worst = max(independent_ws_norm(PAPER_NUM, PAPER_DEN, *cfg.weight, a, cfg.plant.kv, F)
                 for a in cfg.plant.vertices())

@@ -1,5 +1,7 @@
 """The actuator model, its uncertainty box and the norm-bounded form of eq. (8)."""
 
+import itertools
+
 import control
 import numpy as np
 import pytest
@@ -60,10 +62,25 @@ def test_norm_bounded_form_reproduces_every_member_of_the_box(plant):
     rng = np.random.default_rng(1)
     f = np.logspace(0, 5, 50)
     s = 2j * np.pi * f
-    for d in list(rng.uniform(-1, 1, (5, 3))) + [np.array([1.0, -1.0, 1.0])]:
+    deltas = [np.array(d) for d in itertools.product((-1.0, 1.0), repeat=3)]  # the 8 vertices
+    deltas += list(rng.uniform(-1, 1, (5, 3)))
+    for d in deltas:
         sys = nb.system(d)
         got = np.array([complex(control.evalfr(sys, x)) for x in s])
-        np.testing.assert_allclose(got, plant.freqresp(f, plant.actuator(d)), rtol=1e-9)
+        act = plant.actuator(d)
+        want = plant.kv * act.k * s / (s * s + act.alpha * s + act.beta)  # K_v P, eq. (1)
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_each_coefficient_is_split_evenly_between_its_input_and_output_map(plant):
+    nb = plant.norm_bounded()
+    for scale, ts in ((None, 1.0), (np.array([8.0, 0.25]), 1e3)):
+        H, E, F = nb.split(scale, ts)
+        ef = np.hstack([E, F])
+        np.testing.assert_allclose(np.linalg.norm(H, axis=0), np.linalg.norm(ef, axis=1),
+                                   rtol=1e-12)
+    # the three products are of one size for the paper's drive (within a factor of 1.5)
+    assert nb.magnitudes.max() / nb.magnitudes.min() < 1.5
 
 
 def test_scaled_plant_after_gain_adjustment(plant):
