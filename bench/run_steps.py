@@ -190,8 +190,17 @@ def reference(ctx: RunContext) -> None:
 @step("design", measurements=[
     Measurement("controller.robust_gamma_worst", "1", high=1.0,
                 doc="worst ||W S||inf over the vertices and samples of the uncertainty box"),
+    Measurement("controller.gamma", "1", high=1.0,
+                doc="certified gamma of the controller: every stacked channel below it on the "
+                    "whole box (eq. 12 holds when it is below one)"),
+    Measurement("controller.unmodelled_phase_margin_deg", "deg", low=30.0,
+                doc="smallest phase margin with a secondary mode anywhere in the band, the "
+                    "delay and the driver pole, over the box ([unmodelled])"),
     Measurement("discrete.quantized_change", "1", low=-0.01, high=0.01,
                 doc="relative change of ||W S||inf from the float to the quantized controller"),
+    Measurement("discrete.arithmetic_error", "1", high=0.05,
+                doc="rms difference of the board's integer arithmetic from its own "
+                    "coefficients on a half-LSB multi-tone error"),
 ])
 def design(ctx: RunContext) -> None:
     """L_min (eq. 7), weight fit, robust synthesis (eq. 13), verification, fixed point."""
@@ -226,7 +235,13 @@ def design(ctx: RunContext) -> None:
         "prewarp_hz": q["prewarp_hz"], "method": q["method"],
         "margin_bits": data["quantized_check"]["margin_bits"]})
     ctx.measure("controller.robust_gamma_worst", c["robust_gamma_worst"])
+    ctx.measure("controller.gamma", c["gamma"])
+    um = data["unmodelled"]
+    if um is not None:
+        ctx.measure("controller.unmodelled_phase_margin_deg",
+                    um["worst_phase_margin_deg"] if um["stable"] else -180.0)
     ctx.measure("discrete.quantized_change", data["quantized_check"]["relative_change"])
+    ctx.measure("discrete.arithmetic_error", data["quantized_check"]["arithmetic_error"])
 
 
 def _image_of(ctx: RunContext, quantized) -> bytes:

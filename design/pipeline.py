@@ -59,6 +59,7 @@ class DesignResult:
                 "order": int(r.order), "gamma": float(r.gamma), "lambda": float(r.lam),
                 "multipliers": [float(x) for x in r.scales],
                 "floor": float(r.floor),
+                "lower_bound": float(r.lower_bound),
                 "robust_gamma_worst": float(r.robust_gamma_worst),
                 "gamma_w": float(r.gamma_w),
                 "crossover_hz": [float(f) for f in r.crossover_hz],
