@@ -145,8 +145,10 @@ class Channels:
     cover : Cover or None
         ``W_T`` of the unmodelled dynamics: adds ``t_weight W_T T / oversize``.
     t_weight : float
-        Extra weight on that channel (1: gamma < 1 certifies robust stability exactly; more
-        buys phase margin with the family).
+        Weight on that channel: the certificate gives ``|Delta T| <= gamma / t_weight``, so
+        ``t_weight >= gamma`` certifies robust stability (the synthesis sets it to the scalar
+        search's gamma and raises it if the certified gamma ends above; more buys phase margin
+        with the family).
     """
 
     max_sensitivity: float | None = None
@@ -492,15 +494,18 @@ class _Candidate:
 class _Search:
     """Scalar search and multiplier alternation on one :class:`SynthesisProblem`."""
 
-    def __init__(self, problem: SynthesisProblem, options: SynthesisOptions, floor: float):
+    def __init__(self, problem: SynthesisProblem, options: SynthesisOptions, floor: float,
+                 history: _Search | None = None):
         self.problem = problem
         self.options = options
         self.floor = floor
         self.lmi = HinfLmi(problem.perf_inputs(), margin=options.coupling_margin,
                            bound=options.lyapunov_bound)
         self.analysis = AnalysisLmi(max_ratio=options.dscale_max_ratio)
-        self.lambda_history: list[LambdaPoint] = []
-        self.scale_history: list[ScalePoint] = []
+        # a search on a re-weighted problem carries on the record of the one before it
+        self.lambda_history: list[LambdaPoint] = [] if history is None else \
+            history.lambda_history
+        self.scale_history: list[ScalePoint] = [] if history is None else history.scale_history
         self.rolloff_hz = options.implementation.loop_rate_hz / 10.0
         self.max_order = 2 * options.implementation.max_sections
         self._solutions: dict[float, LmiSolution] = {}
@@ -727,7 +732,25 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
     search = _Search(problem, options, floor)
     try:
         lam = search.scalar()
-        best = search.refine(np.full(problem.m, lam))
+        start = np.full(problem.m, lam)
+        if channels.cover is not None:
+            # the W_T T channel certifies |Delta T| <= gamma / t_weight: weighted by the
+            # scalar point's gamma it asks no more than robust stability needs (t_weight = 1,
+            # the search's own, is safe but makes the loop pay twice for the same margin)
+            t = max(floor, min(pt.gamma for pt in search.lambda_history))
+            if t < 1.0:
+                channels = dataclasses.replace(channels, t_weight=t)
+                search = _Search(SynthesisProblem(plant, weight, channels,
+                                                  options.time_scale_rad_s), options, floor,
+                                 history=search)
+        best = search.refine(start)
+        if channels.cover is not None and best.gamma > channels.t_weight * (1.0 + 1e-3):
+            log.info("W_T T weighted %.4g below the certified gamma %.4g: raising it",
+                     channels.t_weight, best.gamma)
+            channels = dataclasses.replace(channels, t_weight=best.gamma * 1.01)
+            search = _Search(SynthesisProblem(plant, weight, channels, options.time_scale_rad_s),
+                             options, floor, history=search)
+            best = search.refine(best.scales)
     except SynthesisFailure:
         raise
     except InfeasibleError as exc:
@@ -744,10 +767,8 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
                  modes.worst_case, modes.worst_phase_margin_deg, modes.min_phase_margin_deg,
                  1.5 ** (attempt + 1))
         channels = dataclasses.replace(channels, t_weight=channels.t_weight * 1.5)
-        history = search.lambda_history, search.scale_history
         search = _Search(SynthesisProblem(plant, weight, channels, options.time_scale_rad_s),
-                         options, floor)
-        search.lambda_history, search.scale_history = history
+                         options, floor, history=search)
         best = search.refine(best.scales)
     ver = verify(best.controller, plant, weight, k_c=k_c, n_samples=options.samples,
                  seed=options.seed)

@@ -137,3 +137,23 @@ def test_the_same_run_against_a_board_in_its_own_process_over_a_pty(tmp_path):
     finally:
         board.send_signal(signal.SIGTERM)
         assert board.wait(20) == 0
+
+
+@pytest.mark.parametrize("gain", [0.7, 1.1, 2.0])
+def test_harsh_disk_passes_at_actuator_gains_far_from_nominal(tmp_path, gain):
+    """The harsh 12X disk on drives whose actuator is 0.7x, 1.1x and 2x nominal: the gain
+    adjustment finds the gain, and the designed loop holds the seek as the paper's Fig. 11
+    (tracking and arrival within the tolerance, every harmonic within v_emx)."""
+    sc = tmp_path / f"harsh_{gain}.toml"
+    sc.write_text(HARSH.read_text() + f"\n[actuator]\nk = {574.0 * gain!r}\n")
+    out = tmp_path / "run"
+    assert run_cli("run", "--fast", "--scenario", sc, "--out", out) == 0
+    s = read_summary(out / "summary.json")
+    assert s["gain_adjustment"]["k_c"] == pytest.approx(gain, rel=0.01)
+    seek = s["seek"]
+    assert seek["pass"] is True
+    assert seek["tracking_error_mm_s"] <= 1.0
+    assert seek["residual_mm_s"] <= 1.0
+    assert seek["max_error_mm_s"] <= 1 / 3
+    c = s["controller"]
+    assert c["robust_gamma_worst"] < 1.0
