@@ -214,8 +214,11 @@ def design(ctx: RunContext) -> None:
         if weight is None:
             raise CheckFailed("--weight-from-config: the configuration has no [weight]")
     else:
-        weight = weight_from_disturbance(cfg, est.average.frequency_hz,
-                                         est.average.amplitude_max_m_s, ref["amplitude_m_s"])
+        rate = 1.0 / float(ref["time_s"][1] - ref["time_s"][0])
+        weight = weight_from_disturbance(
+            cfg, est.average.frequency_hz, est.average.amplitude_max_m_s,
+            ref["amplitude_m_s"], profile_m_s=ref["vr_m_s"], rate_hz=rate,
+            window_s=len(ref["vr_m_s"]) / rate + _plan(ctx).seek.arrival_s)
     with progress.spinner("robust synthesis"):
         result = run_design(cfg, weight=weight, k_c=ctx.state["k_c"],
                             fmt=ctx.state["format"])

@@ -22,7 +22,7 @@ from design.fixedpoint import (
     arithmetic_fidelity,
     realize,
 )
-from design.lmin import minimum_loop_gain
+from design.lmin import minimum_loop_gain, reference_amplitude
 from design.loop import DiscreteLoop, weighted_sensitivity_peak
 from design.synthesis import SynthesisResult, synthesize
 from design.weight_fit import with_harmonic_peaks
@@ -102,17 +102,59 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+def reference_lines(profile_m_s: np.ndarray, rate_hz: float, window_s: float,
+                    harmonics_hz: np.ndarray, clearance: float = 0.2
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The seek reference's own spectral lines where the rotation harmonics say nothing.
+
+    Eq. (7) is ``|V_r - V_d| / v_emx`` over frequency (the paper's Fig. 10 is a curve), but
+    the disturbance lives at the rotation harmonics while a 200-track profile lives in its own
+    band (its fundamental is ``1 / window``). The lines are the multiples of ``1 / window``
+    (``window_s``: the scored window, profile plus arrival) below twice the first harmonic,
+    except those within ``clearance`` (relative) of a harmonic, with their amplitude over that
+    window (:func:`design.lmin.reference_amplitude`).
+
+    Returns
+    -------
+    freq_hz, amplitude_m_s : ndarray
+    """
+    h = np.sort(np.asarray(harmonics_hz, dtype=float))
+    if not window_s > 0 or h.size == 0:
+        return np.zeros(0), np.zeros(0)
+    f = np.arange(1, int(2.0 * h[0] * window_s) + 1) / window_s
+    f = f[[np.min(np.abs(x - h) / h) > clearance for x in f]] if f.size else f
+    return f, reference_amplitude(profile_m_s, rate_hz, f, window_s)
+
+
 def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,
-                            amplitude_m_s: np.ndarray, reference_m_s: np.ndarray | None = None
+                            amplitude_m_s: np.ndarray, reference_m_s: np.ndarray | None = None,
+                            *, profile_m_s: np.ndarray | None = None,
+                            rate_hz: float | None = None, window_s: float | None = None
                             ) -> control.TransferFunction:
     """Fit W(s) to L_min of the disturbance harmonics (and the reference, if given).
+
+    ``reference_m_s`` is the reference's amplitude at the harmonics. With the reference
+    ``profile_m_s`` itself (per tick at ``rate_hz``) and the seek's scored ``window_s``, L_min
+    is also taken at the reference's own lines (:func:`reference_lines`): the requirement that
+    keeps the velocity error within the tolerance *during* the seek, not only at the rotation
+    harmonics while following the track.
 
     ``[weight_fit]`` keys: ``margin``, ``max_order``, ``dc_max`` (the base fit) and
     ``peak_above``, ``peak_zeta`` (a gain peak for every harmonic whose L_min exceeds
     ``peak_above``: :func:`design.weight_fit.with_harmonic_peaks`).
     """
     opts = cfg.section("weight_fit")
-    req = minimum_loop_gain(frequency_hz, amplitude_m_s, cfg.v_emx_m_s, reference_m_s)
+    f = np.atleast_1d(np.asarray(frequency_hz, dtype=float))
+    a = np.atleast_1d(np.asarray(amplitude_m_s, dtype=float))
+    r = np.zeros_like(a) if reference_m_s is None else np.atleast_1d(
+        np.asarray(reference_m_s, dtype=float))
+    if profile_m_s is not None and rate_hz and window_s:
+        fl, rl = reference_lines(profile_m_s, rate_hz, window_s, f)
+        f, a, r = np.concatenate([f, fl]), np.concatenate([a, np.zeros_like(fl)]), \
+            np.concatenate([r, rl])
+        order = np.argsort(f)
+        f, a, r = f[order], a[order], r[order]
+    req = minimum_loop_gain(f, a, cfg.v_emx_m_s, r)
     weight, _ = with_harmonic_peaks(req, peak_above=float(opts.get("peak_above", 6.0)),
                                     margin=float(opts.get("margin", 0.05)),
                                     max_order=int(opts.get("max_order", 3)),

@@ -93,7 +93,8 @@ class SeekSpec:
     arrival_s : float
         Window after the profile that the residual is taken over [s].
     lead_s : float
-        Track-following before the seek, so the disturbance response has settled [s].
+        Track-following before the seek, so the disturbance response has settled (the
+        controller's slowest poles are at tens of Hz) [s].
     window_s : float
         Analysis window of the disturbance estimate, for the reference's amplitude [s].
     """
@@ -103,7 +104,7 @@ class SeekSpec:
     peak_velocity_m_s: float = 15e-3
     sled_time_constant_s: float = 1e-3
     arrival_s: float = 1e-3
-    lead_s: float = 5e-3
+    lead_s: float = 40e-3
     window_s: float = 0.15
 
 
@@ -209,7 +210,9 @@ def predict(drive: Drive, cfg: DesignConfig | None = None, *, seek: SeekSpec | N
     ref_amp = reference_amplitude(profile, rate, h.frequency_hz,
                                   max(seek.window_s, profile.size / rate))
     try:
-        weight = weight_from_disturbance(cfg, h.frequency_hz, h.amplitude_m_s, ref_amp)
+        weight = weight_from_disturbance(cfg, h.frequency_hz, h.amplitude_m_s, ref_amp,
+                                         profile_m_s=profile, rate_hz=rate,
+                                         window_s=profile.size / rate + seek.arrival_s)
         design = run_design(cfg, weight=weight, k_c=k_c, fmt=fmt)
     except DesignError as exc:
         out.error = str(exc)
