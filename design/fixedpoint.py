@@ -287,7 +287,8 @@ def _impulse_length(p: np.ndarray) -> int:
 
 
 def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_BOARD,
-            input_peak_lsb: float | None = None) -> Realization:
+            input_peak_lsb: float | None = None, *, all_orders: bool = False
+            ) -> Realization | list[Realization]:
     """Realize a discrete controller ``C_phys(z)`` in the board's integer format.
 
     The poles are paired with their nearest zeros into second-order sections (scipy's
@@ -320,10 +321,13 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         Largest error the cascade must carry linearly, v_m-ADC LSB (larger ones saturate
         its int32 signals); default ``2**adc_bits`` (the reference and a full-scale v_m of
         opposite signs).
+    all_orders : bool
+        Return every order that fits, best arithmetic first, instead of the best only (a
+        caller with further checks can take the first that passes them).
 
     Returns
     -------
-    Realization
+    Realization, or list of Realization with ``all_orders``
 
     Raises
     ------
@@ -351,16 +355,15 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
             errors.append(exc)
     if not candidates:
         raise errors[0]
-    if len(candidates) == 1:
-        best = candidates[0]
-    else:
+    if len(candidates) > 1:
         fid = _fidelity_many([c.controller for c in candidates], seconds=0.02,
                              freqs_hz=(60.0, 120.0, 360.0, 1000.0))
-        best = candidates[int(np.argmin(fid))]
+        candidates = [candidates[i] for i in np.argsort(fid, kind="stable")]
+    best = candidates[0]
     log.info("realized %d sections: margins signal %.1f, coef %.1f, gain %.1f bits",
              best.controller.n_sections, best.signal_margin_bits, best.coef_margin_bits,
              best.gain_margin_bits)
-    return best
+    return candidates if all_orders else best
 
 
 def _realize_ordered(sos: np.ndarray, k_code: float, fmt: BoardFormat, input_peak_lsb: float,

@@ -59,7 +59,6 @@ class DesignResult:
                 "order": int(r.order), "gamma": float(r.gamma), "lambda": float(r.lam),
                 "multipliers": [float(x) for x in r.scales],
                 "floor": float(r.floor),
-                "lower_bound": float(r.lower_bound),
                 "robust_gamma_worst": float(r.robust_gamma_worst),
                 "gamma_w": float(r.gamma_w),
                 "crossover_hz": [float(f) for f in r.crossover_hz],
@@ -205,37 +204,55 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
     syn = synthesize(plant, w, cfg.synthesis)
     prewarp = float(syn.crossover_hz[-1]) if syn.crossover_hz else None
     d = tustin(syn.controller, fmt.loop_rate_hz, prewarp_hz=prewarp)
-    real, arith = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s, max_arith)
     true_like = plant.tf(driver=True)
     ws_f, _ = weighted_sensitivity_peak(DiscreteLoop(true_like, d, fmt), w)
-    lq = DiscreteLoop(true_like, real.controller, fmt)
-    ws_q, _ = weighted_sensitivity_peak(lq, w)
-    rho = lq.spectral_radius()
-    if rho >= 1.0:
-        raise VerificationError(f"quantized closed loop unstable (spectral radius {rho:.9f})")
-    if abs(ws_q / ws_f - 1) > max_quantized_change:
-        raise VerificationError(f"quantization moves ||W S||inf from {ws_f:.4f} to {ws_q:.4f}")
+
+    def quantized(real: Realization) -> tuple[float, float] | None:
+        """(||W S|| quantized, spectral radius) if the loop is stable and within the limit."""
+        lq = DiscreteLoop(true_like, real.controller, fmt)
+        rho = lq.spectral_radius()
+        if rho >= 1.0:
+            return None
+        ws_q, _ = weighted_sensitivity_peak(lq, w)
+        return (ws_q, rho) if abs(ws_q / ws_f - 1) <= max_quantized_change else None
+
+    real, arith, (ws_q, rho) = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s,
+                                               max_arith, quantized)
     log.info("design: gamma %.4f, lambda %.4g, ||WS|| float %.4f, quantized %.4f, "
              "arithmetic %.2f %%", syn.gamma, syn.lam, ws_f, ws_q, 100 * arith)
     return DesignResult(w, syn, real, ws_f, ws_q, rho, prewarp or 0.0, k_c, arith)
 
 
-def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float
-                    ) -> tuple[Realization, float]:
-    """Realize with the configured linear range, or a smaller one (halving, down to an eighth)
-    if the integer arithmetic strays more than ``max_arith`` from the coefficients: a smaller
-    range leaves more headroom to lift the signals above the sections' deadbands, at the cost
-    of saturating earlier on a large error (logged)."""
+def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float, check
+                    ) -> tuple[Realization, float, tuple[float, float]]:
+    """The first realization, best arithmetic first, whose integer arithmetic strays at most
+    ``max_arith`` from its coefficients and that passes ``check`` (the quantized loop), at the
+    configured linear range or, failing that, a smaller one (halving, down to an eighth: more
+    headroom lifts the signals further above the deadbands, at the cost of saturating earlier
+    on a large error; logged)."""
     arith = math.inf
+    coefficient_failure = False
     for k in range(4):
-        real = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k)
-        arith = arithmetic_fidelity(real.controller)
-        if arith <= max_arith:
+        candidates = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k,
+                             all_orders=True)
+        for real in candidates[:6]:  # the best six of the search's short measure
+            arith = arithmetic_fidelity(real.controller)
+            if arith > max_arith:
+                continue
+            result = check(real)
+            if result is None:
+                coefficient_failure = True
+                continue
             if k:
                 log.warning("fixed point: linear range lowered to %.3g mm/s (1/%d of the "
-                            "configured) to keep the integer arithmetic within %.0f %%",
+                            "configured) to meet the integer-arithmetic (%.0f %%) and quantized-loop "
+                            "checks",
                             linear_lsb / 2**k * fmt.vm_lsb_m_s * 1e3, 2**k, 100 * max_arith)
-            return real, arith
+            return real, arith, result
+    if coefficient_failure:
+        raise VerificationError(
+            "no order of the controller's sections keeps the quantized loop stable and "
+            "||W S||inf within the limit of the float design")
     raise VerificationError(
         f"the board's integer arithmetic strays {arith:.1%} from the controller's "
         f"coefficients on a half-LSB error (limit {max_arith:.0%}) even with an eighth of "

@@ -116,9 +116,8 @@ class Prediction:
     ----------
     drive : Drive
     k_c : float
-    gamma, worst_ws, floor, lower_bound : float
-        Certified gamma, verified worst ``||W S||inf`` on the box, ``|W(0)|`` and the best the
-        nominal plant allows (both proven lower bounds).
+    gamma, worst_ws, floor : float
+        Certified gamma, verified worst ``||W S||inf`` on the box, ``|W(0)|``.
     crossover_hz : float
     tracking_error_m_s : float
         Largest ``|v_r - v_m|`` from the start of the seek to the end of the arrival window.
@@ -135,7 +134,6 @@ class Prediction:
     gamma: float = math.nan
     worst_ws: float = math.nan
     floor: float = math.nan
-    lower_bound: float = math.nan
     crossover_hz: float = math.nan
     tracking_error_m_s: float = math.nan
     residual_m_s: float = math.nan
@@ -148,9 +146,8 @@ class Prediction:
         return self.gamma / self.floor if self.floor > 0 else math.inf
 
     @property
-    def gamma_over_bound(self) -> float:
-        """Certified gamma over the tighter of the two lower bounds [-]."""
-        return self.gamma / self.lower_bound
+    def verified_over_floor(self) -> float:
+        return self.worst_ws / self.floor if self.floor > 0 else math.inf
 
 
 def draw_drives(n: int, seed: int, cfg: DesignConfig | None = None, *,
@@ -220,7 +217,6 @@ def predict(drive: Drive, cfg: DesignConfig | None = None, *, seek: SeekSpec | N
         return out
     syn = design.synthesis
     out.gamma, out.worst_ws, out.floor = syn.gamma, syn.robust_gamma_worst, syn.floor
-    out.lower_bound = syn.lower_bound
     out.crossover_hz = max(syn.crossover_hz) if syn.crossover_hz else math.nan
     controller = design.realization.controller
     true = Plant(drive.actuator, cfg.plant.bounds, cfg.plant.kv, cfg.plant.driver_cutoff_hz)

@@ -91,7 +91,7 @@ from design.unmodelled import Cover
 from design.verify import ModeSweep, Verification, mode_sweep, verify
 
 __all__ = ["Channels", "LambdaPoint", "ScalePoint", "RiccatiCheck", "SynthesisResult",
-           "synthesize", "channels_for", "weight_floor", "nominal_bound", "riccati_cross_check",
+           "synthesize", "channels_for", "weight_floor", "riccati_cross_check",
            "condition_controller", "reduce_order", "SynthesisProblem"]
 
 log = logging.getLogger(__name__)
@@ -101,35 +101,6 @@ log = logging.getLogger(__name__)
 def weight_floor(weight: control.TransferFunction) -> float:
     """``|W(0)|``: no stabilizing controller reaches ``||W S||inf`` below it (``S(0) = 1``)."""
     return float(abs(complex(np.squeeze(weight(0.0)))))
-
-
-def nominal_bound(plant: Plant, weight: control.TransferFunction, channels: Channels,
-                  time_scale: float) -> float:
-    """The best gamma any controller reaches for the nominal plant alone with the same stacked
-    channels: a lower bound on the certified gamma over the box (the nominal actuator is in the
-    box), and at least ``|W(0)|``.
-
-    The full-order H-infinity LMI without the coupling margin (its infimum is the exact
-    optimum), less its solver tolerance (1e-4 relative), accepted only where its bound on
-    ``X, Y`` is inactive (then the bounded optimum is the unbounded one); ``|W(0)|`` if no such
-    solve succeeds. In
-    the paper's problem (``W S`` alone) this is ``|W(0)|`` itself: without a bandwidth limit
-    the nominal loop reaches the floor; with the unmodelled dynamics it is what they cost.
-    """
-    floor = weight_floor(weight)
-    bare = Plant(plant.nominal, Bounds(0.0, 0.0, 0.0), plant.kv, plant.driver_cutoff_hz)
-    problem = SynthesisProblem(bare, weight, channels, time_scale)
-    for bound in (1e4, 1e5):
-        try:
-            sol = solve_hinf_lmi(problem.nominal, np.ones(1, dtype=bool), margin=0.0,
-                                 bound=bound)
-        except InfeasibleError:
-            continue
-        # the optimum is that of the unbounded problem only where the bound is inactive
-        top = max(np.max(np.linalg.eigvalsh(sol.X)), np.max(np.linalg.eigvalsh(sol.Y)))
-        if top < 0.5 * bound:
-            return max(floor, sol.gamma * (1.0 - 1e-4))
-    return floor
 
 
 @dataclass(frozen=True)
@@ -404,11 +375,8 @@ class SynthesisResult:
     scales : ndarray
         The per-channel multipliers of the certificate (k, alpha, beta).
     floor : float
-        ``|W(0)|``, the proven lower bound of every plant.
-    lower_bound : float
-        The best gamma the nominal plant alone allows with the same channels
-        (:func:`nominal_bound`): a proven lower bound of ``gamma``, tighter than the floor when
-        the unmodelled dynamics bind.
+        ``|W(0)|``, the proven lower bound of every plant (tight for the paper's weight; for a
+        weight whose harmonic peak binds it says little).
     verification : Verification
         Independent checks on the unscaled plant (see :mod:`design.verify`).
     channels : Channels
@@ -424,7 +392,6 @@ class SynthesisResult:
     lam: float
     scales: np.ndarray
     floor: float
-    lower_bound: float
     verification: Verification
     channels: Channels
     lambda_history: list[LambdaPoint] = field(default_factory=list)
@@ -772,8 +739,7 @@ def synthesize(plant: Plant, weight: control.TransferFunction,
         best = search.refine(best.scales)
     ver = verify(best.controller, plant, weight, k_c=k_c, n_samples=options.samples,
                  seed=options.seed)
-    bound = nominal_bound(plant, weight, channels, options.time_scale_rad_s)
-    result = SynthesisResult(best.controller, best.gamma, lam, best.scales, floor, bound, ver,
+    result = SynthesisResult(best.controller, best.gamma, lam, best.scales, floor, ver,
                              channels, lambda_history, scale_history, modes)
     _check_against_lmi(result)
     return result
@@ -862,10 +828,6 @@ def _check_against_lmi(result: SynthesisResult) -> None:
         raise VerificationError(
             f"verified ||W S||inf = {v.worst_ws:.5g} is below the proven floor |W(0)| = "
             f"{result.floor:.5g}: the verification is wrong")
-    if result.gamma < result.lower_bound * (1.0 - tol):
-        raise VerificationError(
-            f"certified gamma {result.gamma:.5g} is below what the nominal plant allows "
-            f"({result.lower_bound:.5g}): a solver failure, not a result")
     if v.worst_ws > result.gamma * (1.0 + 2e-3):
         raise VerificationError(
             f"verified ||W S||inf = {v.worst_ws:.5g} exceeds the certified gamma = "

@@ -42,7 +42,7 @@ def main() -> None:
             "drive": d.index, "gain": d.gain, "alpha": d.actuator.alpha,
             "beta": d.actuator.beta, "rpm": d.rpm, "fundamental_mm_s": 1e3 * d.harmonics_m_s[0],
             "gamma": p.gamma, "floor": p.floor, "gamma_over_floor": p.gamma_over_floor,
-            "lower_bound": p.lower_bound, "gamma_over_bound": p.gamma_over_bound,
+            "verified_over_floor": p.verified_over_floor,
             "worst_ws": p.worst_ws, "crossover_hz": p.crossover_hz,
             "tracking_mm_s": 1e3 * p.tracking_error_m_s, "residual_mm_s": 1e3 * p.residual_m_s,
             "harmonic_mm_s": (1e3 * float(np.max(p.harmonic_error_m_s))
@@ -52,8 +52,7 @@ def main() -> None:
             r = rows[-1]
             print(f"drive {d.index:3d}: gain {d.gain:4.2f}, {d.rpm:.0f} rpm, fundamental "
                   f"{r['fundamental_mm_s']:5.2f} mm/s -> gamma {p.gamma:.4f} "
-                  f"({r['gamma_over_floor']:.3f} x |W(0)|, {r['gamma_over_bound']:.3f} x the "
-                  f"nominal optimum), tracking {r['tracking_mm_s']:.3f}, "
+                  f"(verified {p.worst_ws:.4f} = {r['verified_over_floor']:.3f} x |W(0)|), tracking {r['tracking_mm_s']:.3f}, "
                   f"residual {r['residual_mm_s']:.3f}, harmonic {r['harmonic_mm_s']:.3f} mm/s "
                   f"{'pass' if p.passed else 'FAIL ' + (p.error or '')} ({times[-1]:.1f} s)",
                   flush=True)
@@ -63,7 +62,8 @@ def main() -> None:
         "failures": [{"drive": r["drive"], "error": r["error"]} for r in rows
                      if not r["passed"]],
         "worst_gamma_over_floor": max((r["gamma_over_floor"] for r in ok), default=math.nan),
-        "worst_gamma_over_bound": max((r["gamma_over_bound"] for r in ok), default=math.nan),
+        "worst_verified_over_floor": max((r["verified_over_floor"] for r in ok),
+                                         default=math.nan),
         "worst_tracking_mm_s": max((r["tracking_mm_s"] for r in ok), default=math.nan),
         "worst_residual_mm_s": max((r["residual_mm_s"] for r in ok), default=math.nan),
         "worst_harmonic_mm_s": max((r["harmonic_mm_s"] for r in ok), default=math.nan),
@@ -75,8 +75,9 @@ def main() -> None:
         print(json.dumps({**summary, "rows": rows}))
         return
     print(f"\n{summary['passed']}/{summary['drives']} drives pass; worst gamma "
-          f"{summary['worst_gamma_over_floor']:.3f} x |W(0)|, "
-          f"{summary['worst_gamma_over_bound']:.3f} x the nominal optimum; worst tracking "
+          f"{summary['worst_gamma_over_floor']:.3f} x |W(0)| (verified "
+          f"{summary['worst_verified_over_floor']:.3f} x; |W(0)| is tight only where no "
+          "harmonic peak binds); worst tracking "
           f"{summary['worst_tracking_mm_s']:.3f} mm/s, residual "
           f"{summary['worst_residual_mm_s']:.3f} mm/s (tolerance {summary['tolerance_mm_s']:g}), "
           f"harmonic {summary['worst_harmonic_mm_s']:.3f} mm/s (v_emx "
