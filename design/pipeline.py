@@ -245,8 +245,8 @@ def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float, ch
                 continue
             if k:
                 log.warning("fixed point: linear range lowered to %.3g mm/s (1/%d of the "
-                            "configured) to meet the integer-arithmetic (%.0f %%) and quantized-loop "
-                            "checks",
+                            "configured) to meet the integer-arithmetic (%.0f %%) and "
+                            "quantized-loop checks",
                             linear_lsb / 2**k * fmt.vm_lsb_m_s * 1e3, 2**k, 100 * max_arith)
             return real, arith, result
     if coefficient_failure:

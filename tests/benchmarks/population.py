@@ -52,7 +52,8 @@ def main() -> None:
             r = rows[-1]
             print(f"drive {d.index:3d}: gain {d.gain:4.2f}, {d.rpm:.0f} rpm, fundamental "
                   f"{r['fundamental_mm_s']:5.2f} mm/s -> gamma {p.gamma:.4f} "
-                  f"(verified {p.worst_ws:.4f} = {r['verified_over_floor']:.3f} x |W(0)|), tracking {r['tracking_mm_s']:.3f}, "
+                  f"(verified {p.worst_ws:.4f} = {r['verified_over_floor']:.3f} x |W(0)|), "
+                  f"tracking {r['tracking_mm_s']:.3f}, "
                   f"residual {r['residual_mm_s']:.3f}, harmonic {r['harmonic_mm_s']:.3f} mm/s "
                   f"{'pass' if p.passed else 'FAIL ' + (p.error or '')} ({times[-1]:.1f} s)",
                   flush=True)
