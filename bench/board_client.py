@@ -12,10 +12,11 @@ import time
 import zlib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from bench.errors import LinkError, UsageError
+from boardspec import BoardFormat, BoardIdentity
 
 if TYPE_CHECKING:  # numpy is imported by the commands that need it, not by `--help`
     import numpy as np
@@ -44,68 +45,39 @@ CHANNELS = ("vm", "uf", "vr", "inj")
 MODES = ("idle", "regulate", "seek", "inject", "openloop")
 
 
-@dataclass(frozen=True)
-class BoardIdentity:
-    """The board's identification block (converters, rates and the DSP format).
+def read_identity(read: Callable[[str], Any]) -> BoardIdentity:
+    """Read the board's identification block (the ``id_*`` items of its memory map).
 
-    Attributes
+    :meth:`BoardClient.identify` reads it once and keeps it for the connection; the flash
+    procedure is handed the same object.
+
+    Parameters
     ----------
-    board, firmware : str
-    vm_full_scale_m_s : float
-        v_m ADC range (+-), m/s.
-    uf_full_scale_v : float
-        u_f ADC and DAC range (+-), V.
-    loop_rate_hz : float
-    track_pitch_m : float
-    capture_words : int
-        Capture buffer size in int16 words.
-    dsp : protocol.dsp_format.DspFormat
-        The integer controller format.
-    adc_bits, dac_bits, delay_ticks, layout_version, image_version : int
+    read : callable
+        ``read(item_name) -> value``, e.g. a connected ``protocol.Master.read``.
+
+    Returns
+    -------
+    boardspec.BoardIdentity
     """
-
-    board: str
-    firmware: str
-    adc_bits: int
-    dac_bits: int
-    delay_ticks: int
-    vm_full_scale_m_s: float
-    uf_full_scale_v: float
-    loop_rate_hz: float
-    track_pitch_m: float
-    capture_words: int
-    dsp: Any
-    layout_version: int
-    image_version: int
-
-    @property
-    def vm_lsb_m_s(self) -> float:
-        """One v_m ADC code, m/s."""
-        return self.vm_full_scale_m_s / 2 ** (self.adc_bits - 1)
-
-    @property
-    def uf_lsb_v(self) -> float:
-        """One u_f ADC code, V."""
-        return self.uf_full_scale_v / 2 ** (self.adc_bits - 1)
-
-    def design_format(self):
-        """The same board as :class:`design.fixedpoint.BoardFormat` (design/ may not import
-        protocol/, so the bench converts)."""
-        from design.fixedpoint import BoardFormat
-
-        d = self.dsp
-        return BoardFormat.from_dict({
-            "name": d.name, "adc_bits": self.adc_bits, "vm_full_scale_m_s":
-            self.vm_full_scale_m_s, "uf_full_scale_v": self.uf_full_scale_v, "dac_bits":
-            self.dac_bits, "signal_frac": d.signal_frac, "loop_rate_hz": self.loop_rate_hz,
-            "delay_ticks": self.delay_ticks, "coef_bits": d.coef_bits, "coef_frac": d.coef_frac,
-            "shift_min": d.shift_min, "shift_max": d.shift_max, "max_sections": d.max_sections,
-            "gain_frac": d.gain_frac, "acc_bits": d.acc_bits})
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["dsp"] = asdict(self.dsp)
-        return out
+    r = read
+    fmt = BoardFormat(
+        name=str(r("id_format_name")), coef_bits=int(r("id_coef_bits")),
+        coef_frac=int(r("id_coef_frac")), shift_min=int(r("id_shift_min")),
+        shift_max=int(r("id_shift_max")), max_sections=int(r("id_max_sections")),
+        gain_frac=int(r("id_gain_frac")), signal_frac=int(r("id_signal_frac")),
+        acc_bits=int(r("id_acc_bits")), dac_bits=int(r("id_dac_bits")),
+        adc_bits=int(r("id_adc_bits")), vm_full_scale_m_s=float(r("id_vm_full_scale")),
+        uf_full_scale_v=float(r("id_uf_full_scale")), loop_rate_hz=float(r("id_loop_rate")),
+        delay_ticks=int(r("id_delay_ticks")))
+    ident = BoardIdentity(
+        board=str(r("id_board")), firmware=str(r("id_firmware")),
+        track_pitch_m=float(r("id_track_pitch")), capture_words=int(r("id_capture_words")),
+        layout_version=int(r("id_layout_version")), image_version=int(r("id_image_version")),
+        format=fmt)
+    log.info("board %s, firmware %s, %s at %.0f Hz", ident.board, ident.firmware, fmt.name,
+             fmt.loop_rate_hz)
+    return ident
 
 
 @dataclass
@@ -172,7 +144,7 @@ class BoardCapture:
 class RunningController:
     """The controller read back from the board."""
 
-    controller: Any          # protocol.dsp_format.FixedPointController
+    controller: Any          # protocol.dsp_format.FixedPointController, in the board's format
     image: bytes
     crc32: int               # the image's own CRC-32 field (what controller_crc reports)
     source: str              # FACTORY, RAM, BANK_A, BANK_B
@@ -215,27 +187,9 @@ class BoardClient:
 
     # -- identification --------------------------------------------------------------------
     def identify(self) -> BoardIdentity:
-        """Read the identification block (cached for the session)."""
+        """The board's identification (:func:`read_identity`), read once for the connection."""
         if self._identity is None:
-            from protocol.dsp_format import DspFormat
-
-            r = self.master.read
-            dsp = DspFormat(name=r("id_format_name"), coef_bits=r("id_coef_bits"),
-                            coef_frac=r("id_coef_frac"), shift_min=r("id_shift_min"),
-                            shift_max=r("id_shift_max"), max_sections=r("id_max_sections"),
-                            gain_frac=r("id_gain_frac"), signal_frac=r("id_signal_frac"),
-                            acc_bits=r("id_acc_bits"), dac_bits=r("id_dac_bits"))
-            self._identity = BoardIdentity(
-                board=r("id_board"), firmware=r("id_firmware"), adc_bits=r("id_adc_bits"),
-                dac_bits=r("id_dac_bits"), delay_ticks=r("id_delay_ticks"),
-                vm_full_scale_m_s=float(r("id_vm_full_scale")),
-                uf_full_scale_v=float(r("id_uf_full_scale")),
-                loop_rate_hz=float(r("id_loop_rate")),
-                track_pitch_m=float(r("id_track_pitch")),
-                capture_words=int(r("id_capture_words")), dsp=dsp,
-                layout_version=r("id_layout_version"), image_version=r("id_image_version"))
-            log.info("board %s, firmware %s, %s at %.0f Hz", self._identity.board,
-                     self._identity.firmware, dsp.name, self._identity.loop_rate_hz)
+            self._identity = read_identity(self.master.read)
         return self._identity
 
     def status(self) -> dict[str, Any]:
@@ -267,7 +221,7 @@ class BoardClient:
         from protocol.memory_map import BOARD_MAP
 
         m = self.master
-        fmt = self.identify().dsp
+        fmt = self.identify().format
         seg = BOARD_MAP.segment("CAL")
         if page is None:
             page = m.get_cal_page(CalPageMode.ECU, seg.cal_segment)
@@ -290,7 +244,7 @@ class BoardClient:
         page = self.master.get_cal_page(CalPageMode.ECU, seg.cal_segment)
         data = self.read_image(page)
         try:
-            img = image.unpack(data, expected_format=ident.dsp,
+            img = image.unpack(data, expected_format=ident.format,
                                expected_loop_rate_hz=ident.loop_rate_hz)
         except image.ImageError as exc:  # the data came from the board: a board error
             raise LinkError(f"the board's calibration page {page} holds no valid image: "

@@ -45,8 +45,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+from bench.board_client import read_identity
 from bench.errors import CheckFailed, LinkError, UsageError
-from bench.interlocks import board_format, dsp_format, run_interlocks
+from bench.interlocks import run_interlocks
+from boardspec import BoardIdentity
 from protocol import XcpError, image
 from protocol.constants import CalPageMode, ChecksumType, Resource
 from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
@@ -66,7 +68,6 @@ __all__ = [
     "plan_flash",
     "plan_revert",
     "plan_rollback",
-    "read_identification",
     "read_state",
     "rollback",
 ]
@@ -275,47 +276,37 @@ class FlashResult:
 # reading the board
 
 
-_ID_ITEMS = ("id_board", "id_firmware", "id_format_name", "id_coef_bits", "id_coef_frac",
-             "id_shift_min", "id_shift_max", "id_max_sections", "id_gain_frac",
-             "id_signal_frac", "id_acc_bits", "id_dac_bits", "id_adc_bits", "id_vm_full_scale",
-             "id_uf_full_scale", "id_loop_rate", "id_delay_ticks", "id_track_pitch")
-
-
-def read_identification(master: Any) -> dict[str, Any]:
-    """The board's identification block, by name (``id_board`` ... ``id_delay_ticks``)."""
-    return {name: master.read(name) for name in _ID_ITEMS}
-
-
-def _read_bank(master: Any, bank: int, ident: Mapping[str, Any]) -> BankState:
-    fmt = board_format(ident)
+def _read_bank(master: Any, bank: int, ident: BoardIdentity) -> BankState:
+    fmt = ident.format
     seg = master.memory_map.segment(_SEGMENT[bank])
-    size = image.image_size(dsp_format(fmt))
+    size = image.image_size(fmt)
     data = master.verified_upload(seg.address, size)
     if data == b"\xff" * size:
         return BankState(bank, True, False, None, None)
     try:
-        img = image.unpack(data, dsp_format(fmt), fmt.loop_rate_hz)
+        img = image.unpack(data, fmt, fmt.loop_rate_hz)
     except image.ImageError as exc:
         return BankState(bank, False, False, None, str(exc))
     return BankState(bank, False, True, img.crc32, None)
 
 
-def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardState:
+def read_state(master: Any, ident: BoardIdentity | None = None) -> BoardState:
     """Read the board's flash state (banks, boot record, what runs) without changing it.
 
     Parameters
     ----------
     master : protocol.Master
         Connected, with the board's memory map.
-    ident : dict, optional
-        :func:`read_identification` (read here if not given).
+    ident : boardspec.BoardIdentity, optional
+        The board's identification, as the connection read it (``BoardClient.identify()``;
+        read here if not given).
 
     Raises
     ------
     protocol.XcpError
         If the board does not answer.
     """
-    ident = ident or read_identification(master)
+    ident = ident or read_identity(master.read)
     boot = master.memory_map.segment("BOOT")
     record = master.verified_upload(boot.address, BOOT_RECORD_SIZE)
     parsed = parse_boot_record(record)
@@ -332,7 +323,7 @@ def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardStat
     elif selected is not None and selected != boot_source:
         findings.append("pending-reset")
     return BoardState(
-        board=str(ident["id_board"]), firmware=str(ident["id_firmware"]),
+        board=ident.board, firmware=ident.firmware,
         boot_source=boot_source, controller_source=int(master.read("controller_source")),
         running_crc=int(master.read("controller_crc")), selected_bank=selected,
         boot_sequence=parsed[1] if parsed else None, banks=banks,
@@ -599,7 +590,7 @@ class _Run:
         self.event("reset", "PROGRAM_RESET: the board rebooted and answered CONNECT")
 
 
-def _expect_running(run: _Run, bank: int, crc32: int, ident: Mapping[str, Any]) -> BoardState:
+def _expect_running(run: _Run, bank: int, crc32: int, ident: BoardIdentity) -> BoardState:
     with run.step("reverify"):
         state = read_state(run.master, ident)
     problems = []
@@ -632,7 +623,7 @@ def _seek(run: _Run, seek_test: SeekTest, step: str) -> SeekVerdict:
 class _Executor:
     """Carries a :class:`FlashPlan` out over the master; the decisions are the plan's."""
 
-    def __init__(self, run: _Run, result: FlashResult, ident: Mapping[str, Any],
+    def __init__(self, run: _Run, result: FlashResult, ident: BoardIdentity,
                  data: bytes = b"", seek_test: SeekTest | None = None) -> None:
         self.run = run
         self.result = result
@@ -735,11 +726,11 @@ class _Executor:
                           f"to bank {BANK_LETTER[back.bank]} (CRC 0x{back.crc32:08X})")
 
 
-def _begin(master: Any, on_event: EventHook | None,
-           reconnect: Callable[[], None] | None) -> tuple[_Run, dict[str, Any], BoardState]:
+def _begin(master: Any, on_event: EventHook | None, reconnect: Callable[[], None] | None,
+           ident: BoardIdentity | None) -> tuple[_Run, BoardIdentity, BoardState]:
     run = _Run(master, on_event, reconnect)
     with run.step("state"):
-        ident = read_identification(master)
+        ident = ident or read_identity(master.read)
         found = read_state(master, ident)
     run.event("state", found.describe(), state=found.as_dict())
     return run, ident, found
@@ -747,7 +738,8 @@ def _begin(master: Any, on_event: EventHook | None,
 
 def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = False,
           plant: Any = None, seek: Any = None, on_event: EventHook | None = None,
-          reconnect: Callable[[], None] | None = None) -> FlashResult:
+          reconnect: Callable[[], None] | None = None,
+          ident: BoardIdentity | None = None) -> FlashResult:
     """Trial ``data`` on the RAM page and, if the seek test passes, commit it to flash.
 
     Reads the board's state, checks the image (interlocks), plans the steps
@@ -773,6 +765,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         ``on_event(kind, message, data)`` for every step.
     reconnect : callable, optional
         Connect again after the reset (default: ``master.connect()``, retried for ~2.5 s).
+    ident : boardspec.BoardIdentity, optional
+        The board's identification as the connection read it (read here if not given).
 
     Returns
     -------
@@ -789,8 +783,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         The board failed or refused a step (exit 3); the message names the step.
     """
     data = bytes(data)
-    run, ident, found = _begin(master, on_event, reconnect)
-    fmt = board_format(ident)
+    run, ident, found = _begin(master, on_event, reconnect, ident)
+    fmt = ident.format
     checks = ("image", "stability", "current") if plant is not None else ("image",)
     _, report = run_interlocks(data, fmt, plant, seek, checks)
     crc = image.unpack(data).crc32
@@ -860,7 +854,8 @@ def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
 
 
 def rollback(master: Any, *, on_event: EventHook | None = None,
-             reconnect: Callable[[], None] | None = None) -> FlashResult:
+             reconnect: Callable[[], None] | None = None,
+             ident: BoardIdentity | None = None) -> FlashResult:
     """Undo the last change to the board's flash (:func:`plan_rollback` says how).
 
     Raises
@@ -871,7 +866,7 @@ def rollback(master: Any, *, on_event: EventHook | None = None,
     FlashError
         The board failed or refused a step.
     """
-    run, ident, found = _begin(master, on_event, reconnect)
+    run, ident, found = _begin(master, on_event, reconnect, ident)
     plan = plan_rollback(found)
     result = FlashResult(bank=plan.bank, crc32=plan.crc32, verified=False, found=found,
                          steps=run.steps, resumed=plan.resumed)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,7 +36,6 @@ __all__ = [
     "InterlockError",
     "InterlockReport",
     "SeekSpec",
-    "board_format",
     "check_image",
     "check_seek_current",
     "check_stability",
@@ -100,38 +99,6 @@ class InterlockReport:
                 "current_limit_a": self.current_limit_a}
 
 
-def board_format(identification: Mapping[str, Any]):
-    """The design package's :class:`~design.fixedpoint.BoardFormat` from the board's
-    identification block (the ``id_*`` items of the memory map, read by name)."""
-    from design.fixedpoint import BoardFormat
-
-    ident = identification
-    try:
-        return BoardFormat(
-            name=str(ident["id_format_name"]), coef_bits=int(ident["id_coef_bits"]),
-            coef_frac=int(ident["id_coef_frac"]), shift_min=int(ident["id_shift_min"]),
-            shift_max=int(ident["id_shift_max"]), max_sections=int(ident["id_max_sections"]),
-            gain_frac=int(ident["id_gain_frac"]), signal_frac=int(ident["id_signal_frac"]),
-            acc_bits=int(ident["id_acc_bits"]), dac_bits=int(ident["id_dac_bits"]),
-            adc_bits=int(ident["id_adc_bits"]),
-            vm_full_scale_m_s=float(ident["id_vm_full_scale"]),
-            uf_full_scale_v=float(ident["id_uf_full_scale"]),
-            loop_rate_hz=float(ident["id_loop_rate"]),
-            delay_ticks=int(ident["id_delay_ticks"]))
-    except KeyError as exc:
-        raise InterlockError("format", f"the board's identification lacks {exc.args[0]}") from None
-
-
-def dsp_format(fmt) -> Any:
-    """The protocol package's :class:`~protocol.dsp_format.DspFormat` of a BoardFormat."""
-    from protocol.dsp_format import DspFormat
-
-    return DspFormat(name=fmt.name, coef_bits=fmt.coef_bits, coef_frac=fmt.coef_frac,
-                     shift_min=fmt.shift_min, shift_max=fmt.shift_max,
-                     max_sections=fmt.max_sections, gain_frac=fmt.gain_frac,
-                     signal_frac=fmt.signal_frac, acc_bits=fmt.acc_bits, dac_bits=fmt.dac_bits)
-
-
 def _integers(name: str, values: Any, shape: tuple[int, ...] | None = None) -> np.ndarray:
     try:
         arr = np.asarray(values, dtype=float)
@@ -160,7 +127,7 @@ def check_values(sections: Any, shifts: Any, gain: Any, fmt):
         Numerator shift per section.
     gain : number
         Gain register code, ``fmt.gain_frac`` fractional bits.
-    fmt : design.fixedpoint.BoardFormat
+    fmt : boardspec.BoardFormat
         The board's format.
 
     Returns
@@ -209,7 +176,7 @@ def check_image(data: bytes, fmt):
     from protocol import image
 
     try:
-        img = image.unpack(bytes(data), dsp_format(fmt), fmt.loop_rate_hz)
+        img = image.unpack(bytes(data), fmt, fmt.loop_rate_hz)
     except image.ImageError as exc:
         raise InterlockError("image", str(exc)) from None
     c = img.controller
@@ -237,7 +204,7 @@ def check_stability(controller, plant, fmt, report: InterlockReport | None = Non
     plant : design.plant.Plant
         The designer's plant (already scaled by K_c if the design was); the driver pole is
         included when the plant has one.
-    fmt : design.fixedpoint.BoardFormat
+    fmt : boardspec.BoardFormat
         Loop rate and computation delay.
 
     Raises
@@ -306,8 +273,8 @@ def run_interlocks(data: bytes, fmt, plant, seek: SeekSpec | None = None,
     ----------
     data : bytes
         The coefficient image.
-    fmt : design.fixedpoint.BoardFormat
-        The board (:func:`board_format` of its identification).
+    fmt : boardspec.BoardFormat
+        The board's format (``BoardClient.identify().format``).
     plant : design.plant.Plant
         The designer's plant, scaled by K_c as the design was.
     seek : SeekSpec, optional

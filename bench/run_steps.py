@@ -63,10 +63,11 @@ def identify(ctx: RunContext) -> None:
     ident = board.identify()
     ctx.set_board(ident.board, ident.firmware)
     ctx.state["identity"] = ident
-    ctx.state["format"] = ident.design_format()
+    ctx.state["format"] = ident.format
     link = ctx.plug("link")
     ctx.event("board", f"{ident.board} firmware {ident.firmware} on {link.description}: "
-              f"{ident.adc_bits}-bit ADCs, loop {ident.loop_rate_hz:.0f} Hz, {ident.dsp.name}",
+              f"{ident.format.adc_bits}-bit ADCs, loop {ident.loop_rate_hz:.0f} Hz, "
+              f"{ident.format.name}",
               ident.to_dict())
     rec = _rec(ctx)
     if rec is not None:
@@ -233,7 +234,7 @@ def _image_of(ctx: RunContext, quantized) -> bytes:
     from protocol import image
 
     ident = ctx.state["identity"]
-    return image.pack(wf.to_board_controller(quantized, ident.dsp), ident.loop_rate_hz)
+    return image.pack(quantized, ident.loop_rate_hz)
 
 
 @step("paper_controller")
@@ -318,7 +319,7 @@ def _flash(ctx: RunContext) -> None:
                       ram_only=bool(ctx.plug("ram_only")),
                       plant=cfg.plant.scaled(ctx.state["k_c"]), seek=spec,
                       on_event=lambda kind, msg, d: ctx.event(kind, msg, d),
-                      reconnect=link.reconnect)
+                      reconnect=link.reconnect, ident=_board(ctx).identify())
     ctx.state["flash"] = out
     ctx.record_section("flash", {**out.summary(), "steps": list(out.steps),
                                  "resumed": out.resumed, "reverted": out.reverted})

@@ -35,22 +35,6 @@ def nominal_plant_tf(cfg, k_c: float = 1.0):
     return plant.tf(driver=True)
 
 
-def to_design_controller(fixed, fmt):
-    """A protocol FixedPointController as a design QuantizedController (same integers)."""
-    from design.fixedpoint import QuantizedController
-
-    return QuantizedController(np.asarray(fixed.sections), np.asarray(fixed.shifts),
-                               int(fixed.gain), fmt)
-
-
-def to_board_controller(quantized, dsp):
-    """A design QuantizedController as a protocol FixedPointController (same integers)."""
-    from protocol.dsp_format import FixedPointController
-
-    return FixedPointController(np.asarray(quantized.sections), np.asarray(quantized.shifts),
-                                int(quantized.gain), dsp)
-
-
 def record_capture(rec, cap: BoardCapture, name: str) -> None:
     """Add a board capture to the session recording (if there is one)."""
     if rec is not None:
@@ -80,11 +64,9 @@ def run_gain_adjustment(board: BoardClient, cfg, plan: AdjustPlan,
     )
     from design.loop import DiscreteLoop
 
-    ident = board.identify()
-    fmt = ident.design_format()
+    fmt = board.identify().format
     running = board.running_controller()
-    nominal = DiscreteLoop(nominal_plant_tf(cfg), to_design_controller(running.controller, fmt),
-                           fmt)
+    nominal = DiscreteLoop(nominal_plant_tf(cfg), running.controller, fmt)
     if rpm is not None:
         board.master.write("rpm", int(round(rpm)))
     rotation_hz = float(board.master.read("rpm")) / 60.0

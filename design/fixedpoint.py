@@ -1,10 +1,9 @@
 """The board's fixed-point controller: its format, a realization of a discrete controller in
 that format, and a bit-exact integer reference of the board's DF1 cascade.
 
-The arithmetic is the contract of ``docs/dsp_format.md`` ("FSQ29-DF1"). ``design`` does not
-import ``protocol``: :class:`BoardFormat` restates the same numbers as plain fields (the bench
-builds one from the board's identification block and converts a :class:`QuantizedController`
-into the protocol's ``FixedPointController``, field for field).
+The arithmetic is the contract of ``docs/dsp_format.md`` ("FSQ29-DF1"). :class:`BoardFormat`
+is the one definition of the board's format (``boardspec``, shared with protocol and bench,
+which reads it from the board's identification block).
 
 Units. ``C_phys(z)`` is the controller in V per m/s (u_f = C_phys (v_r - v_m)). The board
 runs the dimensionless ``C_code(z) = C_phys(z) * vm_lsb_m_s / dac_lsb_v`` (DAC LSB per v_m-ADC
@@ -16,11 +15,12 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.signal as sig
 
+import boardspec
 from design.errors import DesignError
 
 log = logging.getLogger(__name__)
@@ -30,115 +30,18 @@ class FixedPointError(DesignError):
     """A controller cannot be realized in (or does not fit) the board's integer format."""
 
 
-@dataclass(frozen=True)
-class BoardFormat:
-    """The board's converters, loop timing and integer controller format.
-
-    Defaults are the emulated board's (``docs/dsp_format.md``); a real board reports its own
-    values in its identification block.
-
-    Attributes
-    ----------
-    name : str
-        Format identifier (``FSQ29-DF1``).
-    coef_bits, coef_frac : int
-        Coefficient word and its fractional bits (Q2.29: range [-4, 4)).
-    shift_min, shift_max : int
-        Range of the per-section numerator shift.
-    max_sections : int
-        Second-order sections the board runs.
-    gain_frac : int
-        Fractional bits of the int32 gain register (Q15.16).
-    signal_frac : int
-        Fractional bits of internal int32 signals, in converter LSB.
-    acc_bits : int
-        Accumulator width (64).
-    dac_bits : int
-        Controller output DAC width.
-    adc_bits : int
-        Width of the v_m and u_f ADCs.
-    vm_full_scale_m_s : float
-        v_m ADC range is +- this, m/s.
-    uf_full_scale_v : float
-        u_f ADC and DAC range is +- this, V.
-    loop_rate_hz : float
-        Controller update rate, Hz.
-    delay_ticks : int
-        Computation delay: the DAC applies the value computed this many ticks earlier.
-    """
-
-    name: str = "FSQ29-DF1"
-    coef_bits: int = 32
-    coef_frac: int = 29
-    shift_min: int = -16
-    shift_max: int = 16
-    max_sections: int = 4
-    gain_frac: int = 16
-    signal_frac: int = 16
-    acc_bits: int = 64
-    dac_bits: int = 16
-    adc_bits: int = 12
-    vm_full_scale_m_s: float = 0.2
-    uf_full_scale_v: float = 0.25
-    loop_rate_hz: float = 500_000.0
-    delay_ticks: int = 1
+class BoardFormat(boardspec.BoardFormat):
+    """The board's converters, loop timing and integer format: :class:`boardspec.BoardFormat`,
+    the one definition protocol/ and bench/ use too. This name adds nothing but design's error
+    for a mapping it cannot build (:class:`FixedPointError`)."""
 
     @classmethod
     def from_dict(cls, values: dict) -> BoardFormat:
         """Build from a mapping (e.g. the board's identification), rejecting unknown keys."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise FixedPointError(f"unknown board format key(s): {', '.join(unknown)}")
-        return cls(**values)
-
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-    @property
-    def vm_lsb_m_s(self) -> float:
-        """v_m ADC LSB, m/s."""
-        return self.vm_full_scale_m_s / 2 ** (self.adc_bits - 1)
-
-    @property
-    def uf_lsb_v(self) -> float:
-        """u_f ADC LSB, V."""
-        return self.uf_full_scale_v / 2 ** (self.adc_bits - 1)
-
-    @property
-    def dac_lsb_v(self) -> float:
-        """DAC LSB, V."""
-        return self.uf_full_scale_v / 2 ** (self.dac_bits - 1)
-
-    @property
-    def code_per_phys(self) -> float:
-        """C_code / C_phys: DAC LSB per v_m-ADC LSB for one V/(m/s)."""
-        return self.vm_lsb_m_s / self.dac_lsb_v
-
-    @property
-    def sample_time_s(self) -> float:
-        return 1.0 / self.loop_rate_hz
-
-    @property
-    def one(self) -> int:
-        """Coefficient 1.0."""
-        return 1 << self.coef_frac
-
-    @property
-    def coef_limit(self) -> float:
-        """Largest coefficient magnitude the word holds (exclusive), e.g. 4.0."""
-        return float(2 ** (self.coef_bits - 1 - self.coef_frac))
-
-    @property
-    def signal_limit_lsb(self) -> float:
-        """Largest internal signal magnitude, converter LSB (2^15 for int32 with 16 frac bits)."""
-        return float(2 ** (31 - self.signal_frac))
-
-    @property
-    def gain_limit(self) -> float:
-        """Largest gain register value (exclusive), e.g. 32768.0."""
-        return float(2 ** (31 - self.gain_frac))
-
+        try:
+            return super().from_dict(values)
+        except boardspec.FormatError as exc:
+            raise FixedPointError(str(exc)) from None
 
 DEFAULT_BOARD = BoardFormat()
 

@@ -31,12 +31,16 @@ ControllerLike = DiscreteController | QuantizedController | tuple
 
 
 def controller_zpk(controller: ControllerLike) -> tuple[np.ndarray, np.ndarray, float]:
-    """Zeros, poles, gain (z plane, V per m/s) of a discrete or quantized controller, or of a
-    ``(zeros, poles, gain)`` tuple."""
+    """Zeros, poles, gain (z plane, V per m/s) of a discrete or quantized controller, of any
+    integer controller in the board's format (``sections``, ``shifts``, ``gain`` and ``fmt``,
+    e.g. one read back from a board), or of a ``(zeros, poles, gain)`` tuple."""
     if isinstance(controller, DiscreteController):
         return controller.zeros, controller.poles, controller.gain
     if isinstance(controller, QuantizedController):
         return controller.zpk_phys()
+    if all(hasattr(controller, a) for a in ("sections", "shifts", "gain", "fmt")):
+        return QuantizedController(controller.sections, controller.shifts, controller.gain,
+                                   controller.fmt).zpk_phys()
     if isinstance(controller, tuple) and len(controller) == 3:
         z, p, k = controller
         return np.atleast_1d(np.asarray(z, complex)), np.atleast_1d(np.asarray(p, complex)), \
@@ -143,8 +147,8 @@ class DiscreteLoop:
     ----------
     plant : control.LTI
         Continuous plant, V -> m/s (driver included if modelled).
-    controller : DiscreteController, QuantizedController or (z, p, k)
-        The controller at the loop rate, V per m/s.
+    controller : DiscreteController, QuantizedController, a board controller or (z, p, k)
+        The controller at the loop rate, V per m/s (see :func:`controller_zpk`).
     fmt : BoardFormat
         Loop rate and computation delay.
     """

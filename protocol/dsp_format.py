@@ -1,9 +1,9 @@
-"""The board's fixed-point controller format (see docs/dsp_format.md).
+"""A controller in the board's fixed-point format (see docs/dsp_format.md).
 
-A :class:`DspFormat` describes the integer arithmetic of the board's controller; a
-:class:`FixedPointController` is one controller in that format (sections, shifts, gain
-register). Both are plain data: the emulator executes them, the coefficient image packs them,
-and the bench converts a design's realization into one.
+The format itself is :class:`boardspec.BoardFormat`, the one definition protocol/, design/
+and bench/ share. A :class:`FixedPointController` is one controller in that format (sections,
+shifts, gain register), plain data: the emulator executes it and the coefficient image packs
+it.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boardspec import DEFAULT_BOARD, BoardFormat
 from protocol.errors import DataError
 
 
@@ -19,61 +20,9 @@ class FormatError(DataError):
     """A controller does not fit the board's fixed-point format."""
 
 
-@dataclass(frozen=True)
-class DspFormat:
-    """Integer format of the board's controller (defaults: the emulated board, ``FSQ29-DF1``).
-
-    Attributes
-    ----------
-    name : str
-        Identifier reported by the board.
-    coef_bits, coef_frac : int
-        Coefficient word length and fractional bits (int32, Q2.29: range [-4, 4)).
-    shift_min, shift_max : int
-        Range of the per-section numerator shift ``s_i`` (numerator gain ``2**s_i``).
-    max_sections : int
-        Second-order sections the board runs (controller order <= 2 * max_sections).
-    gain_frac : int
-        Fractional bits of the int32 gain register (Q15.16: 1.0 is 65536).
-    signal_frac : int
-        Fractional bits of internal int32 signals, in converter LSB.
-    acc_bits : int
-        Accumulator width.
-    dac_bits : int
-        Width of the controller output DAC.
-    """
-
-    name: str = "FSQ29-DF1"
-    coef_bits: int = 32
-    coef_frac: int = 29
-    shift_min: int = -16
-    shift_max: int = 16
-    max_sections: int = 4
-    gain_frac: int = 16
-    signal_frac: int = 16
-    acc_bits: int = 64
-    dac_bits: int = 16
-
-    @property
-    def coef_min(self) -> int:
-        return -(1 << (self.coef_bits - 1))
-
-    @property
-    def coef_max(self) -> int:
-        return (1 << (self.coef_bits - 1)) - 1
-
-    @property
-    def one(self) -> int:
-        """The coefficient value 1.0."""
-        return 1 << self.coef_frac
-
-    @property
-    def gain_one(self) -> int:
-        """The gain register value 1.0."""
-        return 1 << self.gain_frac
-
-
-DEFAULT_FORMAT = DspFormat()
+#: Older names of the one definition (``boardspec``), kept for the emulator and the tests.
+DspFormat = BoardFormat
+DEFAULT_FORMAT = DEFAULT_BOARD
 
 
 @dataclass
@@ -88,14 +37,14 @@ class FixedPointController:
         Numerator shift per section.
     gain : int
         Gain register, ``fmt.gain_frac`` fractional bits.
-    fmt : DspFormat
+    fmt : boardspec.BoardFormat
         The format the integers are in.
     """
 
     sections: np.ndarray
     shifts: np.ndarray
     gain: int
-    fmt: DspFormat = field(default_factory=DspFormat)
+    fmt: BoardFormat = field(default_factory=BoardFormat)
 
     def __post_init__(self) -> None:
         self.sections = np.asarray(self.sections, dtype=np.int64).reshape(-1, 5)
@@ -134,7 +83,7 @@ class FixedPointController:
         return sos
 
     @classmethod
-    def identity(cls, fmt: DspFormat = DEFAULT_FORMAT, gain: float = 1.0) -> FixedPointController:
+    def identity(cls, fmt: BoardFormat = DEFAULT_BOARD, gain: float = 1.0) -> FixedPointController:
         """One pass-through section and the given gain."""
         return cls(np.array([[fmt.one, 0, 0, 0, 0]]), np.array([0]),
                    round(gain * fmt.gain_one), fmt)

@@ -1,5 +1,6 @@
-"""The coefficient image: a :class:`~protocol.dsp_format.FixedPointController` as the board
-stores it on its calibration RAM page and in its flash banks.
+"""The coefficient image: a controller in the board's fixed-point format (a
+:class:`~protocol.dsp_format.FixedPointController`) as the board stores it on its calibration
+RAM page and in its flash banks.
 
 Layout (little endian, version 1; offsets in bytes, ``S = fmt.max_sections``)::
 
@@ -7,7 +8,7 @@ Layout (little endian, version 1; offsets in bytes, ``S = fmt.max_sections``)::
     4    version          u2    IMAGE_VERSION
     6    header_size      u2    HEADER_SIZE (64)
     8    format_name      16 s  ASCII, NUL padded (e.g. b"FSQ29-DF1")
-    24   coef_bits        u1    the DSP format's numbers, as in protocol.dsp_format.DspFormat
+    24   coef_bits        u1    the integer format's numbers (boardspec.BoardFormat)
     25   coef_frac        u1
     26   shift_min        i1
     27   shift_max        i1
@@ -38,10 +39,12 @@ from __future__ import annotations
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from protocol.dsp_format import DEFAULT_FORMAT, DspFormat, FixedPointController, FormatError
+from boardspec import DEFAULT_BOARD, BoardFormat
+from protocol.dsp_format import FixedPointController, FormatError
 from protocol.errors import DataError
 
 MAGIC = b"FSCI"
@@ -82,7 +85,7 @@ def crc_offset(max_sections: int) -> int:
     return (end + 3) & ~3
 
 
-def image_size(fmt: DspFormat = DEFAULT_FORMAT) -> int:
+def image_size(fmt: BoardFormat = DEFAULT_BOARD) -> int:
     """Size in bytes of an image for ``fmt`` (152 for the default format)."""
     return crc_offset(fmt.max_sections) + 4
 
@@ -109,13 +112,15 @@ class CoefficientImage:
     crc32: int
 
 
-def pack(controller: FixedPointController, loop_rate_hz: float) -> bytes:
+def pack(controller: Any, loop_rate_hz: float) -> bytes:
     """Pack ``controller`` into an image for a board running at ``loop_rate_hz``.
 
     Parameters
     ----------
-    controller : FixedPointController
-        The controller; its ``fmt`` fixes the header's format numbers and the slot count.
+    controller : FixedPointController or any controller in the board's format
+        ``sections``, ``shifts``, ``gain`` and ``fmt`` (a :class:`boardspec.BoardFormat`), e.g.
+        design's ``QuantizedController``; its ``fmt`` fixes the header's format numbers and the
+        slot count.
     loop_rate_hz : float
         Loop rate in Hz; must be a positive integer number of hertz below 2**32.
 
@@ -131,7 +136,11 @@ def pack(controller: FixedPointController, loop_rate_hz: float) -> bytes:
     FormatError
         If the controller does not fit its format.
     """
-    controller.validate()
+    if isinstance(controller, FixedPointController):
+        controller.validate()
+    else:  # built (and validated) from the same integers
+        controller = FixedPointController(controller.sections, controller.shifts,
+                                          controller.gain, controller.fmt)
     fmt = controller.fmt
     name = fmt.name.encode("ascii", errors="strict")
     if not 0 < len(name) <= FORMAT_NAME_SIZE:
@@ -156,8 +165,9 @@ def pack(controller: FixedPointController, loop_rate_hz: float) -> bytes:
     return bytes(body) + struct.pack("<I", zlib.crc32(body))
 
 
-def read_format(data: bytes) -> DspFormat:
-    """Decode the DSP format an image's header declares (magic, version and sizes checked).
+def read_format(data: bytes) -> BoardFormat:
+    """Decode the integer format an image's header declares (magic, version and sizes
+    checked); the fields a header does not carry (converters, timing) are the defaults.
 
     Raises
     ------
@@ -184,12 +194,12 @@ def read_format(data: bytes) -> DspFormat:
         raise ImageError("format name is not ASCII") from None
     if not text or b"\x00" in name.rstrip(b"\x00"):
         raise ImageError("format name is empty or has embedded NUL bytes")
-    return DspFormat(name=text, coef_bits=coef_bits, coef_frac=coef_frac, shift_min=shift_min,
+    return BoardFormat(name=text, coef_bits=coef_bits, coef_frac=coef_frac, shift_min=shift_min,
                      shift_max=shift_max, max_sections=max_sections, gain_frac=gain_frac,
                      signal_frac=signal_frac, acc_bits=acc_bits, dac_bits=dac_bits)
 
 
-def unpack(data: bytes, expected_format: DspFormat | None = None,
+def unpack(data: bytes, expected_format: BoardFormat | None = None,
            expected_loop_rate_hz: float | None = None) -> CoefficientImage:
     """Decode and validate an image.
 
@@ -198,8 +208,9 @@ def unpack(data: bytes, expected_format: DspFormat | None = None,
     data : bytes
         The image; trailing bytes past its size are ignored (a page or a flash bank is larger
         than the image it holds).
-    expected_format : DspFormat, optional
-        The board's format; the header must declare exactly these numbers.
+    expected_format : boardspec.BoardFormat, optional
+        The board's format; the header must declare exactly its integer format, and the
+        decoded controller is in it (converters and timing included).
     expected_loop_rate_hz : float, optional
         The board's loop rate, Hz; the header must declare it.
 
@@ -219,11 +230,11 @@ def unpack(data: bytes, expected_format: DspFormat | None = None,
     if len(data) < size:
         raise ImageError(f"image is {len(data)} bytes; its header implies {size}")
     data = data[:size]
-    if expected_format is not None and fmt != expected_format:
-        diff = [f"{k} {getattr(fmt, k)!r} (board: {getattr(expected_format, k)!r})"
-                for k in expected_format.__dataclass_fields__
-                if getattr(fmt, k) != getattr(expected_format, k)]
-        raise ImageError("image is for another DSP format: " + ", ".join(diff))
+    if expected_format is not None:
+        diff = fmt.integer_differences(expected_format)
+        if diff:
+            raise ImageError("image is for another DSP format: " + ", ".join(diff))
+        fmt = expected_format
     crc_stored = struct.unpack_from("<I", data, size - 4)[0]
     crc = zlib.crc32(data[:size - 4])
     if crc != crc_stored:
@@ -258,7 +269,7 @@ def unpack(data: bytes, expected_format: DspFormat | None = None,
                             version=IMAGE_VERSION, crc32=crc)
 
 
-def validate(data: bytes, expected_format: DspFormat | None = None,
+def validate(data: bytes, expected_format: BoardFormat | None = None,
              expected_loop_rate_hz: float | None = None) -> str | None:
     """``None`` if ``data`` is a valid image (see :func:`unpack`), else the reason, one line."""
     try:

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from boardspec import DEFAULT_BOARD
 from protocol import image
-from protocol.dsp_format import DEFAULT_FORMAT
 from protocol.errors import DataError
 
 
@@ -385,7 +385,7 @@ CAPTURE_BASE = 0x0010_0000
 
 SECTOR_SIZE = 0x1000            # flash erase sector, bytes
 CAPTURE_WORDS = 262_144         # int16 words in the capture buffer (512 KiB)
-IMAGE_SIZE = image.image_size(DEFAULT_FORMAT)
+IMAGE_SIZE = image.image_size(DEFAULT_BOARD)
 BOOT_MAGIC = b"FSBR"
 BOOT_RECORD_SIZE = 16
 
@@ -416,7 +416,7 @@ def _named(e: type[enum.Enum]) -> dict[int, str]:
 
 
 def _build() -> MemoryMap:
-    fmt = DEFAULT_FORMAT
+    fmt = DEFAULT_BOARD
     i32 = (-(2.0**31), 2.0**31 - 1)
     segments = [
         Segment("ID", ID_BASE, 0x100, "ROM", "R", "identification block"),

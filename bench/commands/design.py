@@ -91,13 +91,10 @@ def run(args: argparse.Namespace) -> int:
     os.replace(tmp, out)
     if args.image is not None:
         from bench.run_steps import write_bytes
-        from bench.workflow import to_board_controller
         from protocol import image
-        from protocol.dsp_format import DEFAULT_FORMAT
 
         q = result.realization.controller
-        write_bytes(args.image, image.pack(to_board_controller(q, DEFAULT_FORMAT),
-                                           q.fmt.loop_rate_hz))
+        write_bytes(args.image, image.pack(q, q.fmt.loop_rate_hz))
     c = data["controller"]
     print(f"controller order {c['order']}, gamma {c['gamma']:.4f}, lambda {c['lambda']:.4g}, "
           f"worst ||WS|| on the box {c['robust_gamma_worst']:.4f}")

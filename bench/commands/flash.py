@@ -97,21 +97,21 @@ def design_k_c(args: argparse.Namespace) -> float:
     return float(k_c)
 
 
-def _seek_test(cfg: Any, tracks: int | None):
+def _seek_test(cfg: Any, tracks: int | None, board: Any):
     """The bench's seek test (bench.seek_test, with the configuration's [seek] plan and
-    limits) as the flash procedure wants it."""
+    limits) on ``board`` (the link's :class:`~bench.board_client.BoardClient`) as the flash
+    procedure wants it."""
     import dataclasses
 
     from bench import seek_test
-    from bench.board_client import BoardClient
     from bench.flashing import SeekVerdict
 
     plan = seek_test.plan_from_config(cfg)
     if tracks is not None:
         plan = dataclasses.replace(plan, tracks=tracks)
 
-    def seek(master: Any) -> SeekVerdict:
-        score, _ = seek_test.run_seek(BoardClient(master), plan)
+    def seek(_master: Any) -> SeekVerdict:
+        score, _ = seek_test.run_seek(board, plan)
         return seek_test.flash_verdict(score)
 
     return seek, plan
@@ -141,6 +141,7 @@ def _print(result: Any, as_json: bool, what: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench import flashing
+    from bench.board_client import BoardClient
     from bench.connection import open_link
     from bench.seek_test import interlock_spec
 
@@ -161,21 +162,24 @@ def run(args: argparse.Namespace) -> int:
         events.append((kind, message))
 
     with open_link(args) as link:
+        board = BoardClient(link.master)
         if args.state:
-            state = flashing.read_state(link.master)
+            state = flashing.read_state(link.master, board.identify())
             if args.json:
                 print(json.dumps(state.as_dict(), indent=2))
             else:
                 print(state.describe())
             return 0
         if args.rollback:
-            result = flashing.rollback(link.master, on_event=on_event, reconnect=link.reconnect)
+            result = flashing.rollback(link.master, on_event=on_event, reconnect=link.reconnect,
+                                       ident=board.identify())
             _print(result, args.json, "rollback")
             return 0
-        seek_test, plan = _seek_test(cfg, args.tracks)
+        seek_test, plan = _seek_test(cfg, args.tracks, board)
         spec = interlock_spec(plan, link.master, cfg.implementation.current_limit_a)
         result = flashing.flash(link.master, data, seek_test,
                                 ram_only=args.ram_only, plant=plant, seek=spec,
-                                on_event=on_event, reconnect=link.reconnect)
+                                on_event=on_event, reconnect=link.reconnect,
+                                ident=board.identify())
         _print(result, args.json, "ram-only" if args.ram_only else "flash")
     return 0

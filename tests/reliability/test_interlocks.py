@@ -9,10 +9,10 @@ import zlib
 import numpy as np
 import pytest
 
+from bench.board_client import read_identity
 from bench.interlocks import (
     InterlockError,
     SeekSpec,
-    board_format,
     check_seek_current,
     check_stability,
     check_values,
@@ -34,8 +34,7 @@ from .faults import Rig, capture
 @pytest.fixture(scope="module")
 def board():
     fw = Firmware()
-    ident = {it.name: fw.get(it.name) for it in BOARD_MAP.items if it.name.startswith("id_")}
-    yield fw, board_format(ident)
+    yield fw, read_identity(fw.get).format
     fw.close()
 
 
