@@ -12,10 +12,8 @@ The standard file names and their captions are in :data:`FIGURES`; the report
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,8 +21,9 @@ from typing import Any
 import numpy as np
 
 from bench.errors import BenchError
+from bench.files import AtomicFile
 from bench.report import STANDARD_FIGURES
-from bench.summary import default_file_mode
+from bench.units import MM_PER_M, MS_PER_S
 
 __all__ = [
     "FIGURES",
@@ -43,8 +42,6 @@ __all__ = [
 FIGURES: dict[str, str] = STANDARD_FIGURES
 """Standard figure file stems (``figures/<stem>.png``) and their captions, in report order."""
 
-MM_PER_M = 1e3
-MS_PER_S = 1e3
 
 _COLORS = {
     "main": "#1f4e9a", "second": "#c0392b", "third": "#2e8b57", "band": "#7fa6d9",
@@ -112,16 +109,8 @@ def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
     if path.suffix.lower() != ".png":
         raise PlotError(f"{path}: figures are written as PNG; use a .png file name")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", dpi=fig.dpi)
-        os.chmod(tmp, default_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with AtomicFile(path) as f:
+        fig.savefig(f.stream, format="png", dpi=fig.dpi)
     return path
 
 

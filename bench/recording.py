@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
@@ -41,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import UsageError
+from bench.files import AtomicFile
 
 log = logging.getLogger(__name__)
 
@@ -100,15 +99,10 @@ class Recording:
         self.plot_rate_hz = float(plot_rate_hz)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part",
-                                       dir=self.path.parent)
+            self._file = AtomicFile(self.path)
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create: {exc}") from None
-        self._tmp = Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)      # mkstemp creates 0600; a recording is shareable
-        self._stream = os.fdopen(fd, "wb")
+        self._stream = self._file.stream
         self._writer = Writer(self._stream, compression=CompressionType.ZSTD,
                               enable_data_crcs=True)
         self._writer.start(profile="", library=f"fineseek {software_version()}")
@@ -136,12 +130,9 @@ class Recording:
         self._closed = True
         try:
             self._writer.finish()
-            self._stream.flush()
-            os.fsync(self._stream.fileno())
-            self._stream.close()
-            os.replace(self._tmp, self.path)
+            self._file.commit()
         except OSError as exc:
-            self._discard()
+            self._file.discard()
             raise RecordingError(f"{self.path}: cannot write: {exc}") from None
         log.info("wrote %s", self.path)
         return self.path
@@ -150,13 +141,7 @@ class Recording:
         """Drop the partial file (the destination is left as it was)."""
         if not self._closed:
             self._closed = True
-            self._discard()
-
-    def _discard(self) -> None:
-        try:
-            self._stream.close()
-        finally:
-            self._tmp.unlink(missing_ok=True)
+            self._file.discard()
 
     # -- records ----------------------------------------------------------------------------
     def _schema(self, name: str, encoding: str, data: bytes) -> int:

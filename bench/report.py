@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
-from bench.summary import SECTIONS, atomic_write_text, read_summary
+from bench.files import atomic_write
+from bench.summary import SECTIONS, read_summary
 
 __all__ = ["STANDARD_FIGURES", "Figure", "RunData", "build_report", "load_run", "render_report"]
 
@@ -601,6 +602,6 @@ def build_report(run_dir: str | os.PathLike[str],
               if (run.run_dir / name).resolve() != out.resolve()]
     text = render_report(RunData(run.run_dir, run.summary, run.figures, run.events, listed))
     try:
-        return atomic_write_text(out, text)
+        return atomic_write(out, text)
     except OSError as exc:
         raise UsageError(f"{out}: cannot write the report: {exc}") from None

@@ -16,7 +16,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,15 +24,16 @@ from bench import progress, seek_test
 from bench import workflow as wf
 from bench.board_client import restoring
 from bench.errors import CheckFailed
+from bench.files import atomic_write
 from bench.plan import RunPlan
 from bench.steps import Measurement, RunContext, Step, step
+from bench.units import MM_PER_M
 
 if TYPE_CHECKING:
     from bench.flashing import SeekVerdict
 
 log = logging.getLogger(__name__)
 
-MM = 1e3
 
 #: The paper's controller, eq. (16), V per m/s (u_f = C (v_r - v_m)).
 PAPER_CONTROLLER = ([1.9e5, 6.7e9, 2.3e13, 1.1e16], [1.0, 1.5e5, 3.3e9, 1.6e13, 5.6e15])
@@ -139,7 +139,7 @@ def estimate(ctx: RunContext) -> None:
                           "measured speeds")
     ctx.write_json("disturbance.json", disturbance_json(speeds, plan.target_rpm,
                                                         ctx.state["k_c"]))
-    ctx.measure("disturbance.fundamental_mm_s", float(target.average.amplitude_m_s[0] * MM))
+    ctx.measure("disturbance.fundamental_mm_s", float(target.average.amplitude_m_s[0] * MM_PER_M))
 
 
 def disturbance_json(speeds: dict, design_rpm: float, k_c: float,
@@ -182,7 +182,7 @@ def reference(ctx: RunContext) -> None:
     ctx.state["reference"] = {"time_s": np.arange(len(vr)) / cap.rate_hz, "vr_m_s": vr,
                               "amplitude_m_s": amp, "rotation_hz": rot}
     ctx.event("calibration", f"reference profile: {seek.tracks} tracks, "
-              f"{np.sum(vr) / cap.rate_hz * 1e6:.2f} um, peak {vr.max() * MM:.1f} mm/s",
+              f"{np.sum(vr) / cap.rate_hz * 1e6:.2f} um, peak {vr.max() * MM_PER_M:.1f} mm/s",
               {"samples": len(vr)})
     data = disturbance_json(ctx.state["estimates"], rpm, ctx.state["k_c"], amp.tolist())
     ctx.write_json("disturbance.json", data)
@@ -307,7 +307,7 @@ def _flash(ctx: RunContext) -> None:
 
     result = ctx.state["design"]
     data = _image_of(ctx, result.realization.controller)
-    write_bytes(ctx.path("coefficients.img"), data)
+    atomic_write(ctx.path("coefficients.img"), data)
     rec = _rec(ctx)
     if rec is not None:
         rec.add_attachment("coefficients.img", data)
@@ -324,23 +324,6 @@ def _flash(ctx: RunContext) -> None:
     ctx.record_section("flash", {**out.summary(), "steps": list(out.steps),
                                  "resumed": out.resumed, "reverted": out.reverted})
     ctx.measure("flash.verified", bool(out.verified))
-
-
-def write_bytes(path: Path, data: bytes) -> None:
-    """Write a binary file atomically (temp file, fsync, rename)."""
-    import os
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def final_seek_step(plan: RunPlan) -> Step:

@@ -51,6 +51,7 @@ import numpy as np
 
 from bench.errors import UsageError
 from bench.steps import Measurement
+from bench.units import MM_PER_M
 
 if TYPE_CHECKING:
     from bench.board_client import BoardCapture, BoardClient
@@ -82,7 +83,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MM_PER_M = 1e3
 
 #: Peak velocity of the seek's reference profile unless ``[seek] peak_velocity_mm_s`` says
 #: otherwise, m/s: a 200-track move in 19.7 ms, which a one-degree-of-freedom velocity loop at

@@ -51,8 +51,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_LINK, exit_code_for
+from bench.files import atomic_write
 from bench.summary import (
-    atomic_write_text,
     build_summary,
     to_jsonable,
     validate_section,
@@ -425,7 +425,7 @@ class RunContext:
 
     def write_text(self, name: str, text: str) -> Path:
         """Write a text file in the run directory atomically (never half-written)."""
-        return atomic_write_text(self.path(name), text)
+        return atomic_write(self.path(name), text)
 
     def write_json(self, name: str, data: Any) -> Path:
         """Write JSON (numpy values converted, no NaN) in the run directory atomically."""
@@ -711,7 +711,7 @@ class Session:
             measurements={k: v.as_dict() for k, v in measurements.items()},
         )
         summary_path = write_summary(self.out_dir / "summary.json", summary)
-        atomic_write_text(self.out_dir / "events.json",
+        atomic_write(self.out_dir / "events.json",
                           json.dumps([e.as_dict() for e in self._events], indent=2,
                                      allow_nan=False) + "\n")
         result = RunResult(outcome, code, error, durations, measurements, dict(self.sections),

@@ -17,16 +17,15 @@ V per (m/s) (``u_f = C (v_r - v_m)``).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
+from bench.files import atomic_write
 
 __all__ = [
     "OUTCOMES",
@@ -34,9 +33,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "SECTIONS",
     "SummaryError",
-    "atomic_write_text",
     "build_summary",
-    "default_file_mode",
     "discrete_section",
     "read_summary",
     "to_jsonable",
@@ -574,41 +571,6 @@ def discrete_section(rate_hz: float, format_name: str, sections: Any, shifts: An
     return out
 
 
-def default_file_mode() -> int:
-    """Permissions of a new file under the current umask (mkstemp's files are 0600, which
-    would hide a run's results from the colleagues it is meant for)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` so that readers see the old file or the new one, never half.
-
-    The text goes to a temporary file in the same directory, is flushed to disk, and then
-    replaces ``path`` with :func:`os.replace` (atomic on POSIX and Windows).
-
-    Returns
-    -------
-    pathlib.Path
-        The written path.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, default_file_mode())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def write_summary(path: str | os.PathLike[str], summary: Mapping[str, Any]) -> Path:
     """Validate ``summary`` and write it as JSON to ``path``, atomically.
 
@@ -632,7 +594,7 @@ def write_summary(path: str | os.PathLike[str], summary: Mapping[str, Any]) -> P
     data = to_jsonable(summary)
     validate_summary(data)
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    return atomic_write_text(path, text)
+    return atomic_write(path, text)
 
 
 def read_summary(path: str | os.PathLike[str]) -> dict[str, Any]:

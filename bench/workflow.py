@@ -19,10 +19,10 @@ import numpy as np
 from bench import progress
 from bench.board_client import BoardCapture, BoardClient, restoring
 from bench.plan import AdjustPlan, EstimatePlan
+from bench.units import MM_PER_M
 
 log = logging.getLogger(__name__)
 
-MM = 1e3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -122,12 +122,12 @@ class SpeedEstimate:
 
     def section(self) -> dict[str, Any]:
         a = self.average
-        return {"harmonics": [{"frequency_hz": float(f), "amplitude_mm_s": float(v * MM)}
+        return {"harmonics": [{"frequency_hz": float(f), "amplitude_mm_s": float(v * MM_PER_M)}
                               for f, v in zip(a.frequency_hz, a.amplitude_m_s, strict=True)],
                 "disks": int(a.count),
                 "spread": [float(s) for s in a.spread] if a.count > 1 else [],
-                "max_mm_s": [float(v * MM) for v in a.amplitude_max_m_s],
-                "bias_mm_s": float(np.mean([e.bias_m_s for e in self.estimates]) * MM)}
+                "max_mm_s": [float(v * MM_PER_M) for v in a.amplitude_max_m_s],
+                "bias_mm_s": float(np.mean([e.bias_m_s for e in self.estimates]) * MM_PER_M)}
 
 
 def estimate_speeds(captures: dict[float, list], cfg, k_c: float, plan: EstimatePlan,

@@ -35,11 +35,10 @@ def result_dict(out) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from bench.board_client import BoardClient
-    from bench.commands.run import load_config
     from bench.connection import open_link
     from bench.errors import EXIT_CHECK_FAILED
-    from bench.plan import run_plan
-    from bench.summary import atomic_write_text
+    from bench.files import write_output
+    from bench.plan import load_config, run_plan
     from bench.workflow import run_gain_adjustment
 
     cfg = load_config(args.config)
@@ -47,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     with open_link(args) as link:
         out = run_gain_adjustment(BoardClient(link.master), cfg, plan.adjust, rpm=args.rpm)
     data = result_dict(out)
-    atomic_write_text(args.out, json.dumps(data, indent=2) + "\n")
+    write_output(args.out, json.dumps(data, indent=2) + "\n")
     if getattr(args, "json", False):
         print(json.dumps(data, indent=2))
     else:

@@ -8,11 +8,10 @@ import argparse
 import json
 import logging
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from bench.errors import CheckFailed, UsageError
+from bench.files import write_output
 
 log = logging.getLogger(__name__)
 
@@ -85,16 +84,12 @@ def run(args: argparse.Namespace) -> int:
         raise CheckFailed(f"design: {exc}") from exc
     data = result.to_dict()
     out = args.out
-    fd, tmp = tempfile.mkstemp(dir=out.parent if str(out.parent) else ".", suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2)
-    os.replace(tmp, out)
+    write_output(out, json.dumps(data, indent=2))
     if args.image is not None:
-        from bench.run_steps import write_bytes
         from protocol import image
 
         q = result.realization.controller
-        write_bytes(args.image, image.pack(q, q.fmt.loop_rate_hz))
+        write_output(args.image, image.pack(q, q.fmt.loop_rate_hz))
     c = data["controller"]
     print(f"controller order {c['order']}, gamma {c['gamma']:.4f}, lambda {c['lambda']:.4g}, "
           f"worst ||WS|| on the box {c['robust_gamma_worst']:.4f}")

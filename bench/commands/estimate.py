@@ -56,12 +56,11 @@ def _k_c(args: argparse.Namespace) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.commands.run import load_config
     from bench.errors import UsageError
-    from bench.plan import run_plan
+    from bench.files import write_output
+    from bench.plan import load_config, run_plan
     from bench.recording import read_recording
     from bench.run_steps import disturbance_json
-    from bench.summary import atomic_write_text
     from bench.workflow import estimate_speeds
 
     cfg = load_config(args.config)
@@ -90,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     speeds = estimate_speeds(groups, cfg, k_c, plan, loop_rate or max(
         c.rate_hz for caps in groups.values() for c in caps))
     data = disturbance_json(speeds, design_rpm, k_c)
-    atomic_write_text(args.out, json.dumps(data, indent=2) + "\n")
+    write_output(args.out, json.dumps(data, indent=2) + "\n")
     if getattr(args, "json", False):
         print(json.dumps(data, indent=2))
         return 0
