@@ -32,45 +32,83 @@ log = logging.getLogger(__name__)
 DEFAULT_CAN_IDS = (0x7F0, 0x7F1)
 
 
-def add_link_arguments(parser: argparse.ArgumentParser, *, scenario: bool = True) -> None:
-    """Add the link options (``--can``/``--serial``/embedded board) to ``parser``."""
-    g = parser.add_argument_group(
-        "board link", "Name a CAN adapter or a serial line; with neither, the embedded "
-        "emulated board is used (over a private virtual CAN bus).")
-    one = g.add_mutually_exclusive_group()
-    one.add_argument("--can", metavar="INTERFACE:CHANNEL",
-                     help="python-can interface and channel, e.g. socketcan:can0, "
-                          "pcan:PCAN_USBBUS1, kvaser:0; 'config' takes both from python-can's "
-                          "configuration file or environment")
-    one.add_argument("--serial", metavar="URL",
-                     help="XCP on SxI: a device (/dev/ttyUSB0), a pty path, or any pyserial "
-                          "URL (socket://host:port, rfc2217://...)")
+#: Who the link options are for: ``bench`` (the commands that talk to a board: a CAN adapter,
+#: a serial line, or the embedded emulated board), ``board`` (``fineseek emulate``: where the
+#: emulated board serves) and ``describe`` (``fineseek a2l``: the link an A2L file announces).
+SIDES = ("bench", "board", "describe")
+
+#: bit rates of an emulated board (and of an A2L file) when none is given, bit/s
+EMULATED_BITRATE = 1_000_000
+EMULATED_DATA_BITRATE = 5_000_000
+DEFAULT_BAUD = 921_600
+
+
+def add_link_arguments(parser: argparse.ArgumentParser, *, side: str = "bench") -> None:
+    """Add the link options, the one definition every command uses, to ``parser``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The command's parser.
+    side : {"bench", "board", "describe"}
+        Which of them the command takes (:data:`SIDES`): every side has the CAN bit rates,
+        FD, identifiers and the SxI baud rate; ``bench`` and ``board`` name the CAN adapter
+        or serial line (``board`` needs one of them) and take ``--scenario``/``--fast``;
+        ``bench`` alone has the seed/key function, the memory map and the timeout.
+    """
+    if side not in SIDES:
+        raise ValueError(f"side {side!r}: one of {', '.join(SIDES)}")
+    if side == "bench":
+        g = parser.add_argument_group(
+            "board link", "Name a CAN adapter or a serial line; with neither, the embedded "
+            "emulated board is used (over a private virtual CAN bus).")
+    elif side == "board":
+        g = parser.add_argument_group("board link", "Where the emulated board serves XCP.")
+    else:
+        g = parser.add_argument_group("link", "The XCP link the A2L file describes.")
+    if side != "describe":
+        one = g.add_mutually_exclusive_group(required=side == "board")
+        one.add_argument("--can", metavar="INTERFACE:CHANNEL",
+                         help="python-can interface and channel, e.g. socketcan:can0, "
+                              "pcan:PCAN_USBBUS1, kvaser:0; 'config' takes both from "
+                              "python-can's configuration file or environment")
+        one.add_argument("--serial", metavar="pty|URL" if side == "board" else "URL",
+                         help="XCP on SxI: a device (/dev/ttyUSB0), a pty path, or any "
+                              "pyserial URL (socket://host:port, rfc2217://...)"
+                              + ("; 'pty' opens a new pseudo-terminal" if side == "board"
+                                 else ""))
     g.add_argument("--bitrate", type=int, default=None,
                    help="CAN (arbitration) bit rate, bit/s (default: the adapter's "
-                        "configuration; 1000000 for the embedded board)")
+                        f"configuration; {EMULATED_BITRATE} for an emulated board"
+                        + (" and in the A2L file)" if side == "describe" else ")"))
     g.add_argument("--fd", action="store_true", help="CAN FD frames (up to 64 bytes)")
     g.add_argument("--data-bitrate", type=int, default=None,
-                   help="CAN FD data-phase bit rate, bit/s (embedded board: 5000000)")
+                   help="CAN FD data-phase bit rate, bit/s (default: the adapter's "
+                        f"configuration; {EMULATED_DATA_BITRATE} for an emulated board)")
     g.add_argument("--can-ids", metavar="TX,RX", default=None,
-                   help="XCP identifiers master->slave,slave->master (default 0x7F0,0x7F1)")
+                   help="XCP identifiers master->slave,slave->master (default "
+                        f"0x{DEFAULT_CAN_IDS[0]:X},0x{DEFAULT_CAN_IDS[1]:X})")
     g.add_argument("--extended-ids", action="store_true", help="29-bit CAN identifiers")
-    g.add_argument("--baud", "--baudrate", dest="baud", type=int, default=921_600,
-                   help="SxI baud rate, bit/s (default 921600)")
-    g.add_argument("--key-function", metavar="MODULE:NAME", default=None,
-                   help="seed/key function (resource, seed) -> key for a real board "
-                        "(default: the emulated board's)")
-    g.add_argument("--memory-map", metavar="MODULE:NAME", default=None,
-                   help="a protocol.memory_map.MemoryMap describing a real board whose "
-                        "layout differs from the emulated board's")
-    g.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help="XCP t1 response timeout, s (default 1.0)")
-    if scenario:
+    g.add_argument("--baud", "--baudrate", dest="baud", type=int, default=DEFAULT_BAUD,
+                   help=f"SxI baud rate, bit/s (default {DEFAULT_BAUD}; --baudrate is an "
+                        "older name)")
+    if side == "bench":
+        g.add_argument("--key-function", metavar="MODULE:NAME", default=None,
+                       help="seed/key function (resource, seed) -> key for a real board "
+                            "(default: the emulated board's)")
+        g.add_argument("--memory-map", metavar="MODULE:NAME", default=None,
+                       help="a protocol.memory_map.MemoryMap describing a real board whose "
+                            "layout differs from the emulated board's")
+        g.add_argument("--timeout", type=float, default=None, metavar="S",
+                       help="XCP t1 response timeout, s (default 1.0)")
+    if side != "describe":
         g.add_argument("--scenario", metavar="FILE", default=None,
-                       help="embedded board only: the drive to emulate (TOML; default: the "
-                            "paper's DVD 12X drive)")
-    g.add_argument("--fast", action="store_true",
-                   help="embedded board only: no wire time and physics as fast as it runs "
-                        "(default: realistic wire and physics timing)")
+                       help=("embedded board only: " if side == "bench" else "")
+                       + "the drive to emulate (TOML; default: the paper's DVD 12X drive)")
+        g.add_argument("--fast", action="store_true",
+                       help=("embedded board only: " if side == "bench" else "")
+                       + "no wire time and physics as fast as it runs (default: realistic "
+                         "wire and physics timing)")
 
 
 @dataclass
@@ -118,10 +156,11 @@ def _load_object(spec: str, what: str) -> Any:
         raise UsageError(f"--{what} {spec!r}: {exc}") from None
 
 
-def _can_ids(args: argparse.Namespace):
+def can_ids(args: argparse.Namespace):
     from protocol.can_transport import CanIds
     from protocol.errors import XcpArgumentError
 
+    """The ``--can-ids``/``--extended-ids`` identifiers (UsageError naming a bad value)."""
     tx, rx = DEFAULT_CAN_IDS
     if args.can_ids:
         try:
@@ -133,6 +172,52 @@ def _can_ids(args: argparse.Namespace):
         return CanIds(tx, rx, extended=args.extended_ids)
     except XcpArgumentError as exc:
         raise UsageError(f"--can-ids: {exc}") from None
+
+
+def open_can_bus(spec: str, *, fd: bool = False, bitrate: int | None = None,
+                 data_bitrate: int | None = None) -> Any:
+    """Open the python-can bus ``--can`` names.
+
+    Parameters
+    ----------
+    spec : str
+        ``INTERFACE:CHANNEL`` (e.g. ``socketcan:can0``), or ``config`` for python-can's
+        configuration file or environment.
+    fd : bool
+        CAN FD frames.
+    bitrate, data_bitrate : int, optional
+        Arbitration and data-phase bit rates, bit/s (default: the adapter's configuration).
+
+    Returns
+    -------
+    can.BusABC
+
+    Raises
+    ------
+    UsageError
+        A malformed ``spec`` (exit 2).
+    LinkError
+        The adapter cannot be opened (exit 3).
+    """
+    import can
+
+    config: dict[str, Any] = {}
+    if spec != "config":
+        interface, sep, channel = spec.partition(":")
+        if not sep or not interface or not channel:
+            raise UsageError(f"--can {spec!r}: expected INTERFACE:CHANNEL, e.g. "
+                             "socketcan:can0 (or 'config')")
+        config.update(interface=interface, channel=channel)
+    if fd:
+        config["fd"] = True
+    if bitrate:
+        config["bitrate"] = bitrate
+    if data_bitrate:
+        config["data_bitrate"] = data_bitrate
+    try:
+        return can.Bus(**config)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        raise LinkError(f"cannot open CAN {spec}: {exc}") from None
 
 
 def load_scenario(path: str | None):
@@ -182,40 +267,25 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             stack.callback(transport.close)
         elif args.can is not None:
             kind = "canfd" if fd else "can"
-            config: dict[str, Any] = {}
-            if args.can != "config":
-                interface, sep, channel = args.can.partition(":")
-                if not sep or not interface or not channel:
-                    raise UsageError(f"--can {args.can!r}: expected INTERFACE:CHANNEL, e.g. "
-                                     "socketcan:can0 (or 'config')")
-                config.update(interface=interface, channel=channel)
-            if fd:
-                config["fd"] = True
-            if args.bitrate:
-                config["bitrate"] = args.bitrate
-            if args.data_bitrate:
-                config["data_bitrate"] = args.data_bitrate
-            try:
-                bus = can.Bus(**config)
-            except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
-                raise LinkError(f"cannot open CAN {args.can}: {exc}") from None
+            bus = open_can_bus(args.can, fd=fd, bitrate=args.bitrate,
+                               data_bitrate=args.data_bitrate)
             stack.callback(bus.shutdown)
             description = f"XCP on CAN{' FD' if fd else ''} {bus.channel_info}"
-            transport = CanTransport(bus, _can_ids(args), fd=fd)
+            transport = CanTransport(bus, can_ids(args), fd=fd)
         else:
             from emulator.board import serve_can_board
 
             scenario = load_scenario(getattr(args, "scenario", None))
             kind = "embedded"
-            bitrate = args.bitrate or 1_000_000
-            data_bitrate = (args.data_bitrate or 5_000_000) if fd else None
+            bitrate = args.bitrate or EMULATED_BITRATE
+            data_bitrate = (args.data_bitrate or EMULATED_DATA_BITRATE) if fd else None
             realtime = not args.fast
             channel = f"fineseek-{uuid.uuid4().hex[:12]}"
             board_bus = can.Bus(interface="virtual", channel=channel)
             stack.callback(board_bus.shutdown)
             master_bus = can.Bus(interface="virtual", channel=channel)
             stack.callback(master_bus.shutdown)
-            ids = _can_ids(args)
+            ids = can_ids(args)
             board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
                                     realtime=realtime, bitrate=bitrate,
                                     data_bitrate=data_bitrate, endpoint=f"virtual:{channel}")

@@ -6,7 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench.errors import UsageError
+from bench.connection import (
+    EMULATED_BITRATE,
+    EMULATED_DATA_BITRATE,
+    add_link_arguments,
+    can_ids,
+)
+from bench.files import write_output
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,37 +20,31 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Write an A2L description of the board's memory map with "
                                    "IF_DATA for XCP on CAN and on SxI.")
     p.add_argument("-o", "--output", type=Path, help="output file (default: stdout)")
-    p.add_argument("--can-fd", metavar="DATA_BITRATE", type=int,
-                   help="describe CAN FD with this data-phase bit rate, bit/s (MAX_CTO 64)")
-    p.add_argument("--can-bitrate", type=int, default=1_000_000, help="CAN bit rate, bit/s")
-    p.add_argument("--can-ids", default="0x7F0,0x7F1",
-                   help="master->slave,slave->master identifiers (default 0x7F0,0x7F1)")
-    p.add_argument("--baudrate", type=int, default=921_600, help="SxI baud rate, bit/s")
+    add_link_arguments(p, side="describe")
+    p.add_argument("--can-fd", metavar="DATA_BITRATE", type=int, default=None,
+                   help="older spelling of --fd --data-bitrate DATA_BITRATE")
+    p.add_argument("--can-bitrate", dest="bitrate", type=int, default=argparse.SUPPRESS,
+                   help="older name of --bitrate")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from protocol.a2l import LinkDescription, write_a2l
 
-    try:
-        master, slave = (int(x, 0) for x in args.can_ids.split(","))
-    except ValueError:
-        raise UsageError(
-            f"--can-ids {args.can_ids!r}: expected two integers like 0x7F0,0x7F1") from None
-    fd = args.can_fd is not None
-    link = LinkDescription(can_id_master=master, can_id_slave=slave,
-                           can_bitrate=args.can_bitrate,
-                           can_fd_data_bitrate=args.can_fd, can_max_dlc=64 if fd else 8,
-                           max_cto_can=64 if fd else 8, sxi_baudrate=args.baudrate)
+    ids = can_ids(args)
+    data_bitrate = args.can_fd or args.data_bitrate or EMULATED_DATA_BITRATE
+    fd = args.fd or args.can_fd is not None
+    ext = 1 << 31 if ids.extended else 0  # the standard marks a 29-bit identifier by bit 31
+    link = LinkDescription(can_id_master=ids.master_to_slave | ext,
+                           can_id_slave=ids.slave_to_master | ext,
+                           can_bitrate=args.bitrate or EMULATED_BITRATE,
+                           can_fd_data_bitrate=data_bitrate if fd else None,
+                           can_max_dlc=64 if fd else 8, max_cto_can=64 if fd else 8,
+                           sxi_baudrate=args.baud)
     text = write_a2l(link=link)
     if args.output is None:
         sys.stdout.write(text)
         return 0
-    tmp = args.output.with_name(args.output.name + ".tmp")
-    try:
-        tmp.write_text(text)
-        tmp.replace(args.output)
-    except OSError as exc:
-        raise UsageError(f"cannot write {args.output}: {exc}") from None
+    write_output(args.output, text)
     print(f"wrote {args.output} ({len(text)} bytes)")
     return 0

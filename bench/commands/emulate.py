@@ -13,7 +13,14 @@ import signal
 import sys
 import threading
 
-from bench.errors import LinkError, UsageError
+from bench.connection import (
+    EMULATED_BITRATE,
+    EMULATED_DATA_BITRATE,
+    add_link_arguments,
+    can_ids,
+    open_can_bus,
+)
+from bench.errors import LinkError
 
 log = logging.getLogger(__name__)
 
@@ -22,21 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="run the emulated board (XCP slave) on CAN or serial",
                        description="Run the emulated board as an XCP slave. With wire time "
                                    "and physics paced to wall time unless --fast.")
-    p.add_argument("--scenario", metavar="FILE", help="scenario TOML (default: built-in)")
-    link = p.add_mutually_exclusive_group(required=True)
-    link.add_argument("--can", metavar="INTERFACE:CHANNEL",
-                      help="python-can interface and channel, e.g. socketcan:vcan0")
-    link.add_argument("--serial", metavar="pty|URL",
-                      help="'pty' for a new pseudo-terminal, or a pyserial URL/device")
-    p.add_argument("--fast", action="store_true",
-                   help="no wire time, physics as fast as it runs (default: realistic timing)")
-    p.add_argument("--fd", action="store_true", help="CAN FD frames (MAX_CTO 64)")
-    p.add_argument("--bitrate", type=int, default=1_000_000,
-                   help="CAN (arbitration) bit rate, bit/s (default 1000000)")
-    p.add_argument("--data-bitrate", type=int, default=5_000_000,
-                   help="CAN FD data-phase bit rate, bit/s (default 5000000)")
-    p.add_argument("--baudrate", type=int, default=921_600,
-                   help="SxI baud rate, bit/s (default 921600)")
+    add_link_arguments(p, side="board")
     p.set_defaults(func=run)
 
 
@@ -46,36 +39,31 @@ def _start(args: argparse.Namespace, scenario):
 
     realtime = not args.fast
     if args.can is not None:
-        import can
-
-        interface, sep, channel = args.can.partition(":")
-        if not sep or not interface or not channel:
-            raise UsageError(
-                f"--can {args.can!r}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0")
-        config = {"interface": interface, "channel": channel}
-        if args.fd:
-            config.update(fd=True)
+        bus = open_can_bus(args.can, fd=args.fd)
+        endpoint = (f"--can {args.can}" + (" --fd" if args.fd else "")
+                    + (f" --can-ids {args.can_ids}" if args.can_ids else "")
+                    + (" --extended-ids" if args.extended_ids else ""))
         try:
-            bus = can.Bus(**config)
-        except (can.CanError, OSError, ValueError, ImportError) as exc:
-            raise LinkError(f"cannot open CAN {args.can}: {exc}") from None
-        endpoint = f"--can {args.can}" + (" --fd" if args.fd else "")
-        board = serve_can_board(bus, scenario=scenario, fd=args.fd, realtime=realtime,
-                                bitrate=args.bitrate, data_bitrate=args.data_bitrate,
-                                endpoint=endpoint)
+            board = serve_can_board(bus, scenario=scenario, fd=args.fd, ids=can_ids(args),
+                                    realtime=realtime, bitrate=args.bitrate or EMULATED_BITRATE,
+                                    data_bitrate=args.data_bitrate or EMULATED_DATA_BITRATE,
+                                    endpoint=endpoint)
+        except BaseException:
+            bus.shutdown()
+            raise
         return board, endpoint, [bus.shutdown]
     if args.serial == "pty":
         from emulator.board_pty import PtyPort
 
         port = PtyPort()
         endpoint = f"--serial {port.name}"
-        board = serve_serial_board(port, scenario=scenario, baudrate=args.baudrate,
+        board = serve_serial_board(port, scenario=scenario, baudrate=args.baud,
                                    realtime=realtime, endpoint=endpoint)
         return board, endpoint, [port.close]
     from protocol import XcpError
 
     try:
-        board = serve_serial_board(args.serial, scenario=scenario, baudrate=args.baudrate,
+        board = serve_serial_board(args.serial, scenario=scenario, baudrate=args.baud,
                                    realtime=realtime, endpoint=f"--serial {args.serial}")
     except XcpError as exc:
         raise LinkError(str(exc)) from None
