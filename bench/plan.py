@@ -6,10 +6,37 @@ wrong types are a one-line error naming the key."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
 from bench.seek_test import SeekPlan, plan_from_config
+
+
+def load_config(path: Path | None) -> Any:
+    """The design configuration every command reads: ``path``, or the built-in default.
+
+    Parameters
+    ----------
+    path : pathlib.Path or None
+        A design configuration TOML (docs/design.md); None for the paper's DVD 12X design.
+
+    Returns
+    -------
+    design.config.DesignConfig
+
+    Raises
+    ------
+    UsageError
+        One line naming the file and the key (exit 2).
+    """
+    from design.config import DesignConfig
+    from design.errors import ConfigError
+
+    try:
+        return DesignConfig.default() if path is None else DesignConfig.load(path)
+    except (ConfigError, OSError) as exc:
+        raise UsageError(f"configuration {path}: {exc}") from None
 
 
 @dataclass(frozen=True)

@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     data = read_image(args.image) if args.image is not None else None
     plant = cfg = None
     if data is not None:
-        from bench.commands.run import load_config
+        from bench.plan import load_config
 
         cfg = load_config(args.config)
         plant = cfg.plant.scaled(design_k_c(args))

@@ -41,17 +41,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def load_config(path: Path | None):
-    """The design configuration (UsageError with the key on a bad file)."""
-    from design.config import DesignConfig
-    from design.errors import ConfigError
-
-    try:
-        return DesignConfig.default() if path is None else DesignConfig.load(path)
-    except (ConfigError, OSError) as exc:
-        raise UsageError(f"configuration {path}: {exc}") from None
-
-
 def _print_summary(result, out: Path) -> None:
     s = result.summary
     lines = [f"fineseek run: {result.outcome.value}" + (f" ({result.error})" if result.error
@@ -94,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from bench import progress
     from bench.board_client import BoardClient
     from bench.connection import open_link
-    from bench.plan import run_plan
+    from bench.plan import load_config, run_plan
     from bench.recording import Recording, software_version
     from bench.report import build_report
     from bench.run_steps import TEARDOWN, build_steps

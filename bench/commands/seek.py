@@ -33,9 +33,9 @@ def run(args: argparse.Namespace) -> int:
 
     from bench import seek_test
     from bench.board_client import BoardClient
-    from bench.commands.run import load_config
     from bench.connection import open_link
     from bench.errors import EXIT_CHECK_FAILED
+    from bench.plan import load_config
     from bench.recording import Recording
 
     cfg = load_config(args.config)
