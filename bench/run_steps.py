@@ -9,6 +9,11 @@ the seek comparison, figures, the session recording, the report.
 
 Each step records its summary section (docs/summary.md) and declared measurements; a failed
 check stops the run before anything irreversible (nothing is flashed after a failed RAM trial).
+
+The steps see two plugs (:mod:`bench.plugs`): ``"link"`` (a :class:`~bench.plugs.LinkPlug`:
+the link and its one board client) and ``"recording"`` (a :class:`~bench.plugs.RecordingPlug`);
+what the run was asked to do in ``ctx.options`` (:class:`RunOptions`), and they hand results
+on in ``ctx.state`` (:class:`RunState`).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -30,7 +36,12 @@ from bench.steps import Measurement, RunContext, Step, step
 from bench.units import MM_PER_M
 
 if TYPE_CHECKING:
+    from bench.board_client import BoardClient
     from bench.flashing import SeekVerdict
+    from bench.seek_test import SeekScore
+    from boardspec import BoardIdentity
+    from design.config import DesignConfig
+    from design.pipeline import DesignResult
 
 log = logging.getLogger(__name__)
 
@@ -39,20 +50,114 @@ log = logging.getLogger(__name__)
 PAPER_CONTROLLER = ([1.9e5, 6.7e9, 2.3e13, 1.1e16], [1.0, 1.5e5, 3.3e9, 1.6e13, 5.6e15])
 
 
-def _board(ctx: RunContext):
-    return ctx.plug("board")
+@dataclass(frozen=True)
+class RunOptions:
+    """What a run was asked to do.
+
+    Attributes
+    ----------
+    config : design.config.DesignConfig
+        The design configuration.
+    plan : bench.plan.RunPlan
+        What the run measures and how (from the configuration).
+    ram_only : bool
+        Stop after the RAM trial: do not program flash (``--ram-only``).
+    weight_from_config : bool
+        Use the configuration's ``[weight]`` instead of fitting W to L_min.
+    """
+
+    config: DesignConfig
+    plan: RunPlan
+    ram_only: bool = False
+    weight_from_config: bool = False
 
 
-def _cfg(ctx: RunContext):
-    return ctx.plug("config")
+@dataclass(frozen=True)
+class Reference:
+    """The board's seek reference profile (paper Fig. 9), captured for L_min.
+
+    Attributes
+    ----------
+    time_s : ndarray
+        Sample times, s.
+    vr_m_s : ndarray
+        The reference velocity, m/s.
+    amplitude_m_s : ndarray
+        Its amplitude at the disturbance harmonics, m/s.
+    rotation_hz : float
+        Rotation frequency at the design speed, Hz.
+    """
+
+    time_s: np.ndarray
+    vr_m_s: np.ndarray
+    amplitude_m_s: np.ndarray
+    rotation_hz: float
 
 
-def _plan(ctx: RunContext):
-    return ctx.plug("plan")
+@dataclass
+class RunState:
+    """What the steps of a run hand on to each other (None: the step has not run).
+
+    Attributes
+    ----------
+    identity : boardspec.BoardIdentity or None
+        The board's identification (``identify``).
+    adjust : bench.workflow.AdjustOutcome or None
+        The loop gain adjustment (``gain_adjustment``).
+    captures : dict of float to list of BoardCapture
+        Disturbance captures per speed, rev/min (``disturbance_captures``).
+    estimates : dict of float to SpeedEstimate
+        Disturbance estimates per speed, rev/min (``estimate``).
+    reference : Reference or None
+        The seek reference profile (``reference``).
+    design : design.pipeline.DesignResult or None
+        The designed, realized and checked controller (``design``).
+    paper_seek : bench.seek_test.SeekScore or None
+        The paper's controller (16) on the same board (``paper_controller``).
+    seek_trials : list of bench.seek_test.SeekScore
+        The flash procedure's seek tests, in order (RAM trial, health check).
+    final_seek : bench.seek_test.SeekScore or None
+        The final seek test (``final_seek``).
+    """
+
+    identity: BoardIdentity | None = None
+    adjust: wf.AdjustOutcome | None = None
+    captures: dict[float, list] = field(default_factory=dict)
+    estimates: dict[float, wf.SpeedEstimate] = field(default_factory=dict)
+    reference: Reference | None = None
+    design: DesignResult | None = None
+    paper_seek: SeekScore | None = None
+    seek_trials: list[SeekScore] = field(default_factory=list)
+    final_seek: SeekScore | None = None
+
+    @property
+    def k_c(self) -> float:
+        """The compensated actuator gain K_c of the gain adjustment (1.0 before it ran)."""
+        return 1.0 if self.adjust is None else float(self.adjust.result.k_c)
+
+
+def _state(ctx: RunContext) -> RunState:
+    return ctx.state
+
+
+def _options(ctx: RunContext) -> RunOptions:
+    return ctx.options
+
+
+def _board(ctx: RunContext) -> BoardClient:
+    return ctx.plug("link").board
+
+
+def _cfg(ctx: RunContext) -> DesignConfig:
+    return _options(ctx).config
+
+
+def _plan(ctx: RunContext) -> RunPlan:
+    return _options(ctx).plan
 
 
 def _rec(ctx: RunContext):
-    return ctx.plug("recording")
+    return ctx.plug("recording").recording
 
 
 # ----------------------------------------------------------------------------------------------
@@ -62,9 +167,8 @@ def identify(ctx: RunContext) -> None:
     board = _board(ctx)
     ident = board.identify()
     ctx.set_board(ident.board, ident.firmware)
-    ctx.state["identity"] = ident
-    ctx.state["format"] = ident.format
-    link = ctx.plug("link")
+    _state(ctx).identity = ident
+    link = ctx.plug("link").link
     ctx.event("board", f"{ident.board} firmware {ident.firmware} on {link.description}: "
               f"{ident.format.adc_bits}-bit ADCs, loop {ident.loop_rate_hz:.0f} Hz, "
               f"{ident.format.name}",
@@ -79,7 +183,6 @@ def read_controller(ctx: RunContext) -> None:
     """Read the controller the board runs back and decode it (never assumed)."""
     board = _board(ctx)
     running = board.running_controller()
-    ctx.state["board_controller"] = running
     ctx.event("calibration", f"board runs a {running.controller.n_sections}-section controller "
               f"from {running.source} (image CRC-32 {running.crc32:08X})",
               {"source": running.source, "crc32": running.crc32,
@@ -101,8 +204,7 @@ def gain_adjustment(ctx: RunContext) -> None:
     r = out.result
     for i, cap in enumerate(out.captures):
         wf.record_capture(_rec(ctx), cap, f"gain_adjustment_{i + 1}")
-    ctx.state["adjust"] = out
-    ctx.state["k_c"] = r.k_c
+    _state(ctx).adjust = out
     ctx.record_section("gain_adjustment", {
         "k_c": r.k_c, "k_delta": r.k_delta, "iterations": len(r.history),
         "frequency_hz": r.freq_hz, "converged": r.converged,
@@ -118,7 +220,7 @@ def gain_adjustment(ctx: RunContext) -> None:
 @step("disturbance_captures")
 def disturbance_captures(ctx: RunContext) -> None:
     """Regulate-mode captures of v_m and u_f on several disks at every speed."""
-    ctx.state["captures"] = wf.disturbance_captures(_board(ctx), _plan(ctx).estimate, _rec(ctx))
+    _state(ctx).captures = wf.disturbance_captures(_board(ctx), _plan(ctx).estimate, _rec(ctx))
 
 
 @step("estimate", measurements=[
@@ -128,17 +230,16 @@ def disturbance_captures(ctx: RunContext) -> None:
 def estimate(ctx: RunContext) -> None:
     """Velocity disturbance estimate (paper eq. 4), DC bias removed, averaged over disks."""
     plan = _plan(ctx).estimate
-    ident = ctx.state["identity"]
-    speeds = wf.estimate_speeds(ctx.state["captures"], _cfg(ctx), ctx.state["k_c"], plan,
-                                ident.loop_rate_hz)
-    ctx.state["estimates"] = speeds
+    state = _state(ctx)
+    speeds = wf.estimate_speeds(state.captures, _cfg(ctx), state.k_c, plan,
+                                state.identity.loop_rate_hz)
+    state.estimates = speeds
     ctx.record_section("disturbance", {f"{rpm:g}": e.section() for rpm, e in speeds.items()})
     target = speeds[plan.target_rpm] if plan.target_rpm in speeds else None
     if target is None:
         raise CheckFailed(f"[estimation] design_rpm {plan.target_rpm:g} is not among the "
                           "measured speeds")
-    ctx.write_json("disturbance.json", disturbance_json(speeds, plan.target_rpm,
-                                                        ctx.state["k_c"]))
+    ctx.write_json("disturbance.json", disturbance_json(speeds, plan.target_rpm, state.k_c))
     ctx.measure("disturbance.fundamental_mm_s", float(target.average.amplitude_m_s[0] * MM_PER_M))
 
 
@@ -164,7 +265,8 @@ def reference(ctx: RunContext) -> None:
 
     board = _board(ctx)
     plan = _plan(ctx)
-    ident = ctx.state["identity"]
+    state = _state(ctx)
+    ident = state.identity
     rpm = plan.estimate.target_rpm
     seek = plan.seek
     rot = rpm / 60.0
@@ -175,16 +277,15 @@ def reference(ctx: RunContext) -> None:
                         seek_peak_m_s=seek.peak_velocity_m_s or 0.0, rpm=rpm)
     wf.record_capture(_rec(ctx), cap, "reference")
     vr = cap.si("vr")
-    est = ctx.state["estimates"][rpm]
+    est = state.estimates[rpm]
     window_s = len(est.estimates[0].vd_hat_m_s) / est.estimates[0].rate_hz
     freqs = est.average.frequency_hz
     amp = reference_amplitude(vr, cap.rate_hz, freqs, max(window_s, len(vr) / cap.rate_hz))
-    ctx.state["reference"] = {"time_s": np.arange(len(vr)) / cap.rate_hz, "vr_m_s": vr,
-                              "amplitude_m_s": amp, "rotation_hz": rot}
+    state.reference = Reference(np.arange(len(vr)) / cap.rate_hz, vr, amp, rot)
     ctx.event("calibration", f"reference profile: {seek.tracks} tracks, "
               f"{np.sum(vr) / cap.rate_hz * 1e6:.2f} um, peak {vr.max() * MM_PER_M:.1f} mm/s",
               {"samples": len(vr)})
-    data = disturbance_json(ctx.state["estimates"], rpm, ctx.state["k_c"], amp.tolist())
+    data = disturbance_json(state.estimates, rpm, state.k_c, amp.tolist())
     ctx.write_json("disturbance.json", data)
 
 
@@ -199,19 +300,19 @@ def design(ctx: RunContext) -> None:
     from design.pipeline import run_design, weight_from_disturbance
 
     cfg = _cfg(ctx)
-    est = ctx.state["estimates"][_plan(ctx).estimate.target_rpm]
-    ref = ctx.state["reference"]
-    if ctx.plug("weight_from_config"):
+    state = _state(ctx)
+    est = state.estimates[_plan(ctx).estimate.target_rpm]
+    if _options(ctx).weight_from_config:
         weight = cfg.weight_tf()
         if weight is None:
             raise CheckFailed("--weight-from-config: the configuration has no [weight]")
     else:
         weight = weight_from_disturbance(cfg, est.average.frequency_hz,
-                                         est.average.amplitude_max_m_s, ref["amplitude_m_s"])
+                                         est.average.amplitude_max_m_s,
+                                         state.reference.amplitude_m_s)
     with progress.spinner("robust synthesis"):
-        result = run_design(cfg, weight=weight, k_c=ctx.state["k_c"],
-                            fmt=ctx.state["format"])
-    ctx.state["design"] = result
+        result = run_design(cfg, weight=weight, k_c=state.k_c, fmt=state.identity.format)
+    state.design = result
     data = result.to_dict()
     ctx.write_json("design.json", data)
     c = data["controller"]
@@ -233,8 +334,7 @@ def design(ctx: RunContext) -> None:
 def _image_of(ctx: RunContext, quantized) -> bytes:
     from protocol import image
 
-    ident = ctx.state["identity"]
-    return image.pack(quantized, ident.loop_rate_hz)
+    return image.pack(quantized, _state(ctx).identity.loop_rate_hz)
 
 
 @step("paper_controller")
@@ -245,7 +345,8 @@ def paper_controller(ctx: RunContext) -> None:
     from design.discretize import tustin
     from design.fixedpoint import realize
 
-    fmt = ctx.state["format"]
+    state = _state(ctx)
+    fmt = state.identity.format
     c16 = control.tf(*PAPER_CONTROLLER)
     d = tustin(c16, fmt.loop_rate_hz, prewarp_hz=350.0)
     real = realize(d.zeros, d.poles, d.gain, fmt)
@@ -257,7 +358,7 @@ def paper_controller(ctx: RunContext) -> None:
     from bench.interlocks import InterlockError, run_interlocks
 
     try:
-        run_interlocks(data, fmt, _cfg(ctx).plant.scaled(ctx.state["k_c"]),
+        run_interlocks(data, fmt, _cfg(ctx).plant.scaled(state.k_c),
                        checks=("image", "stability"))
     except InterlockError as exc:
         ctx.event("calibration", f"paper's controller (16) not tried on this board: {exc}")
@@ -266,20 +367,20 @@ def paper_controller(ctx: RunContext) -> None:
     with restoring(board.restore_reference_page, "restore the reference page"):
         score, _ = seek_test.run_seek(board, plan.seek, rpm=plan.estimate.target_rpm,
                                       rec=_rec(ctx), name="seek_paper16")
-    ctx.state["paper_seek"] = score
+    state.paper_seek = score
     # for comparison only: its verdict is reported, it does not decide the run
     ctx.event("calibration", f"paper's controller (16): {score.describe()}", score.section())
 
 
-def _seek_verdict(ctx: RunContext, name: str) -> Callable[[Any], SeekVerdict]:
+def _seek_verdict(ctx: RunContext) -> Callable[[Any], SeekVerdict]:
     """The seek test handed to the flash procedure (RAM trial and health check); each one's
     figures are the flash step's ``flash.seek.*`` measurements (the last one stays)."""
 
     def run(_master: Any) -> SeekVerdict:
         plan = _plan(ctx)
-        trials = ctx.state.setdefault(name, [])
+        trials = _state(ctx).seek_trials
         score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
-                                      rec=_rec(ctx), name=f"{name}_{len(trials) + 1}")
+                                      rec=_rec(ctx), name=f"seek_trial_{len(trials) + 1}")
         trials.append(score)
         seek_test.record_measurements(ctx, score, prefix=FLASH_SEEK)
         return seek_test.flash_verdict(score)
@@ -305,22 +406,21 @@ def _flash(ctx: RunContext) -> None:
     """Interlocks, RAM trial with a seek test, inactive bank, CRC verify, switch, reset."""
     from bench.flashing import flash as flash_image
 
-    result = ctx.state["design"]
-    data = _image_of(ctx, result.realization.controller)
+    state = _state(ctx)
+    data = _image_of(ctx, state.design.realization.controller)
     atomic_write(ctx.path("coefficients.img"), data)
     rec = _rec(ctx)
     if rec is not None:
         rec.add_attachment("coefficients.img", data)
     cfg = _cfg(ctx)
     plan = _plan(ctx)
-    link = ctx.plug("link")
+    link = ctx.plug("link").link
     spec = seek_test.interlock_spec(plan.seek, link.master, cfg.implementation.current_limit_a)
-    out = flash_image(link.master, data, _seek_verdict(ctx, "seek_trial"),
-                      ram_only=bool(ctx.plug("ram_only")),
-                      plant=cfg.plant.scaled(ctx.state["k_c"]), seek=spec,
+    out = flash_image(link.master, data, _seek_verdict(ctx),
+                      ram_only=_options(ctx).ram_only,
+                      plant=cfg.plant.scaled(state.k_c), seek=spec,
                       on_event=lambda kind, msg, d: ctx.event(kind, msg, d),
                       reconnect=link.reconnect, ident=_board(ctx).identify())
-    ctx.state["flash"] = out
     ctx.record_section("flash", {**out.summary(), "steps": list(out.steps),
                                  "resumed": out.resumed, "reverted": out.reverted})
     ctx.measure("flash.verified", bool(out.verified))
@@ -339,7 +439,7 @@ def _final_seek(ctx: RunContext) -> None:
     plan = _plan(ctx)
     score, _ = seek_test.run_seek(_board(ctx), plan.seek, rpm=plan.estimate.target_rpm,
                                   rec=_rec(ctx), name="seek_final")
-    ctx.state["final_seek"] = score
+    _state(ctx).final_seek = score
     ctx.record_section("seek", score.section())
     seek_test.record_measurements(ctx, score)
     if not score.passed:
@@ -368,7 +468,7 @@ def figures(ctx: RunContext) -> None:
 @step("seek_comparison")
 def seek_comparison(ctx: RunContext) -> None:
     """The designed loop beside the paper's controller (16) on the same board and disk."""
-    paper = ctx.state.get("paper_seek")
+    paper = _state(ctx).paper_seek
     if paper is None:
         return
     source, designed = designed_seek(ctx)
@@ -381,9 +481,10 @@ def designed_seek(ctx: RunContext) -> tuple[str | None, seek_test.SeekScore | No
     """``(source, score)`` of the designed controller's latest seek test: the final seek, else
     the last seek of the flash procedure (RAM trial or health check); ``(None, None)`` if
     none ran."""
-    if ctx.state.get("final_seek") is not None:
-        return "final_seek", ctx.state["final_seek"]
-    trials = ctx.state.get("seek_trial") or []
+    state = _state(ctx)
+    if state.final_seek is not None:
+        return "final_seek", state.final_seek
+    trials = state.seek_trials
     if trials:
         return "flash", trials[-1]
     return None, None

@@ -1,7 +1,9 @@
 """The bench's step framework: steps, declared measurements, a run context and a session.
 
-The split follows OpenHTF: hardware sits behind *plugs* (the board link, the emulator), the
-logic in *steps* (a function of a :class:`RunContext`), and the results are *declared
+The split follows OpenHTF: hardware sits behind *plugs* (:class:`Plug`: the board link, the
+recording), set up before the first step and torn down after the last; the logic in *steps*
+(a function of a :class:`RunContext`), which see the run's *options* and hand results to each
+other in its *state* (both typed objects of the caller's); and the results are *declared
 measurements* with units and limits, plus the summary sections of docs/summary.md. Output goes
 through callbacks (``on_event``) and files in the run directory. No threads: steps run one
 after the other in the caller's thread, so Ctrl-C arrives as :class:`KeyboardInterrupt` in the
@@ -48,6 +50,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from enum import StrEnum
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from bench.errors import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_LINK, exit_code_for
@@ -66,6 +69,7 @@ __all__ = [
     "MeasuredValue",
     "Measurement",
     "Outcome",
+    "Plug",
     "RunContext",
     "RunResult",
     "Session",
@@ -234,6 +238,23 @@ class Event:
                 "kind": self.kind, "message": self.message, "data": self.data}
 
 
+class Plug:
+    """Hardware or a service the steps use, owning its lifetime (OpenHTF's plugs).
+
+    The :class:`Session` calls :meth:`setup` on every plug, in the order given, before the
+    first step, and :meth:`teardown` on every plug it set up, in reverse order, after the
+    teardown steps and the summary, whatever happened. A plug that fails to set up ends the
+    session before any step runs: the plugs already set up are torn down and the error
+    propagates (no summary is written for a run that never started).
+    """
+
+    def setup(self) -> None:
+        """Acquire the resource (open, connect)."""
+
+    def teardown(self) -> None:
+        """Release it (close, disconnect); called once, after a successful :meth:`setup`."""
+
+
 @dataclass(frozen=True)
 class Step:
     """One unit of work of a bench run.
@@ -245,7 +266,7 @@ class Step:
     func : callable
         ``func(ctx: RunContext) -> None``. It records its declared measurements with
         :meth:`RunContext.measure` and its results with :meth:`RunContext.record_section`
-        or in :attr:`RunContext.state`.
+        or in the typed :attr:`RunContext.state`.
     measurements : sequence of Measurement
         What the step promises to record. A declared measurement the step does not record
         counts as failed (a check that was not made has not passed).
@@ -304,8 +325,12 @@ class RunContext:
         The run directory (exists).
     figures_dir : pathlib.Path
         ``out_dir / "figures"`` (exists); the report embeds every PNG in it.
-    state : dict
-        Free-form results handed from one step to the next (python-control systems, arrays).
+    options : object
+        What the run was asked to do (the session's ``options``: the run's
+        :class:`~bench.run_steps.RunOptions`).
+    state : object
+        Results handed from one step to the next (the session's ``state``: the run's
+        :class:`~bench.run_steps.RunState`; a ``SimpleNamespace`` if none was given).
     step_name : str or None
         The step currently running.
     """
@@ -314,7 +339,8 @@ class RunContext:
         self._session = session
         self.out_dir: Path = session.out_dir
         self.figures_dir: Path = session.out_dir / "figures"
-        self.state: dict[str, Any] = {}
+        self.options: Any = session.options
+        self.state: Any = session.state
         self.step_name: str | None = None
         self._declared: dict[str, Measurement] = {}
 
@@ -514,7 +540,13 @@ class Session:
         Steps that always run after ``steps``, whatever happened (safe mode, plots, report).
         Their measurements and durations are recorded like any other's.
     plugs : mapping, optional
-        Hardware and services the steps use, by name (:meth:`RunContext.plug`).
+        Hardware and services the steps use, by name (:meth:`RunContext.plug`); a
+        :class:`Plug` among them is set up and torn down by the session.
+    options : object, optional
+        What the run was asked to do, for the steps (:attr:`RunContext.options`).
+    state : object, optional
+        Where the steps hand results on (:attr:`RunContext.state`; default an empty
+        ``SimpleNamespace``).
     on_event : callable or sequence of callables, optional
         ``hook(kind, message, data)`` called for every event (the MCAP log channel, a
         progress display). An exception in a hook ends the step like any other error.
@@ -533,6 +565,8 @@ class Session:
         software_version: str,
         teardown: Sequence[Step] = (),
         plugs: Mapping[str, Any] | None = None,
+        options: Any = None,
+        state: Any = None,
         on_event: EventHook | Sequence[EventHook] | None = None,
         board: str | None = None,
         firmware: str | None = None,
@@ -560,6 +594,8 @@ class Session:
         self.scenario = str(scenario)
         self.software_version = str(software_version)
         self.plugs = dict(plugs or {})
+        self.options = options
+        self.state = SimpleNamespace() if state is None else state
         if on_event is None:
             self._hooks: list[EventHook] = []
         elif callable(on_event):
@@ -642,7 +678,8 @@ class Session:
         return outcome, code, error, raised, expected
 
     def run(self) -> RunResult:
-        """Run the steps, then the teardown, then write the summary and the event log.
+        """Set the plugs up, run the steps, then the teardown, write the summary and the event
+        log, and tear the plugs down.
 
         Returns
         -------
@@ -655,6 +692,42 @@ class Session:
             An exception that is neither a bench, XCP nor design error (a bug) is re-raised
             after the files are written, so that its traceback is not lost.
         """
+        ready = self._setup_plugs()
+        try:
+            result = self._run()
+        except BaseException:
+            self._teardown_plugs(ready, raising=False)
+            raise
+        self._teardown_plugs(ready, raising=True)
+        return result
+
+    def _setup_plugs(self) -> list[Plug]:
+        ready: list[Plug] = []
+        try:
+            for plug in self.plugs.values():
+                if isinstance(plug, Plug):
+                    plug.setup()
+                    ready.append(plug)
+        except BaseException:
+            self._teardown_plugs(ready, raising=False)
+            raise
+        return ready
+
+    @staticmethod
+    def _teardown_plugs(ready: list[Plug], *, raising: bool) -> None:
+        """Tear every plug down, last first; the first failure is raised after all of them
+        were tried (when ``raising``), else logged."""
+        first: BaseException | None = None
+        for plug in reversed(ready):
+            try:
+                plug.teardown()
+            except BaseException as exc:  # the others must still be released
+                log.warning("tearing down plug %s failed: %s", type(plug).__name__, exc)
+                first = first or exc
+        if first is not None and raising:
+            raise first
+
+    def _run(self) -> RunResult:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         (self.out_dir / "figures").mkdir(exist_ok=True)
         self._t0 = self._clock()

@@ -1,11 +1,9 @@
-"""The steps of a bench run (docs/run.md, "The steps of a run") and the helpers
-that the single-step commands reuse.
+"""The board work of a run's steps (docs/run.md, "The steps of a run") that the single-step
+commands reuse: the loop gain adjustment, the disturbance captures and their estimates.
 
-Each step is a function of a :class:`bench.steps.RunContext`. Plugs: ``"board"`` (a
-:class:`bench.board_client.BoardClient`), ``"link"`` (the :class:`bench.connection.Link`),
-``"config"`` (a :class:`design.config.DesignConfig`), ``"plan"`` (a
-:class:`bench.plan.RunPlan`) and ``"recording"`` (a :class:`bench.recording.Recording` or
-None). Results pass between steps in ``ctx.state``.
+These are functions of a :class:`~bench.board_client.BoardClient`, a design configuration and
+a plan, not of a run context: ``fineseek run`` calls them from its steps
+(:mod:`bench.run_steps`), ``fineseek adjust`` and ``fineseek estimate`` on their own.
 """
 
 from __future__ import annotations

@@ -81,12 +81,11 @@ def _print_summary(result, out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bench import progress
-    from bench.board_client import BoardClient
-    from bench.connection import open_link
     from bench.plan import load_config, run_plan
-    from bench.recording import Recording, software_version
+    from bench.plugs import LinkPlug, RecordingPlug
+    from bench.recording import software_version
     from bench.report import build_report
-    from bench.run_steps import TEARDOWN, build_steps
+    from bench.run_steps import TEARDOWN, RunOptions, RunState, build_steps
     from bench.steps import Session
 
     as_json = getattr(args, "json", False)
@@ -98,29 +97,26 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {out}: exists and is not a directory")
     scenario_name = (str(args.scenario) if args.scenario else "default (DVD 12X)") \
         if not (args.can or args.serial) else "hardware"
-    with open_link(args) as link:
-        out.mkdir(parents=True, exist_ok=True)
-        with Recording(out / "session.mcap") as rec:
-            rec.add_metadata("run", {"argv": sys.argv[1:], "software_version": software_version(),
-                                     "config": str(args.config or "default"),
-                                     "link": link.description})
-            if link.scenario is not None:
-                rec.add_metadata("scenario", {"toml": link.scenario.to_toml()})
+    link = LinkPlug(args)
 
-            def to_log(kind: str, message: str, data) -> None:
-                rec.add_log(f"[{kind}] {message}", time_s=time.time())
+    def metadata() -> dict:
+        records = {"run": {"argv": sys.argv[1:], "software_version": software_version(),
+                           "config": str(args.config or "default"),
+                           "link": link.link.description}}
+        if link.link.scenario is not None:
+            records["scenario"] = {"toml": link.link.scenario.to_toml()}
+        return records
 
-            session = Session(
-                build_steps(plan), teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
-                software_version=software_version(),
-                plugs={"board": BoardClient(link.master), "link": link, "config": cfg,
-                       "plan": plan, "recording": rec, "ram_only": args.ram_only,
-                       "weight_from_config": args.weight_from_config},
-                on_event=to_log)
-            result = session.run()
-            for name in ("design.json", "disturbance.json"):
-                if (out / name).is_file():
-                    rec.add_attachment(name, (out / name).read_bytes(), "application/json")
+    recording = RecordingPlug(out / "session.mcap", metadata,
+                              attachments=[out / "design.json", out / "disturbance.json"])
+    session = Session(
+        build_steps(plan), teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
+        software_version=software_version(),
+        plugs={"link": link, "recording": recording},
+        options=RunOptions(cfg, plan, ram_only=args.ram_only,
+                           weight_from_config=args.weight_from_config),
+        state=RunState(), on_event=recording.log_event)
+    result = session.run()
     build_report(out)
     if as_json:
         print(json.dumps({"outcome": result.outcome.value, "exit_code": result.exit_code,

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from bench.errors import CheckFailed, LinkError, UsageError
-from bench.steps import Measurement, Outcome, Session, Step, step
+from bench.steps import Measurement, Outcome, Plug, Session, Step, step
 from bench.summary import OUTCOMES, read_summary
 from design.errors import ConfigError, InfeasibleError
 from protocol.errors import XcpError
@@ -265,3 +265,60 @@ def test_numpy_values_are_recorded_as_plain_json(tmp_path):
 def test_board_identification_reaches_the_summary(tmp_path):
     result = run(tmp_path, [Step("identify", lambda ctx: ctx.set_board("FSB-1 sn 42", "1.0.3"))])
     assert (result.summary["board"], result.summary["firmware"]) == ("FSB-1 sn 42", "1.0.3")
+
+
+# --- plugs -------------------------------------------------------------------------------------
+class _Recorder(Plug):
+    def __init__(self, name, log, fail_setup=False):
+        self.name, self.log, self.fail_setup = name, log, fail_setup
+
+    def setup(self):
+        if self.fail_setup:
+            raise LinkError(f"{self.name} does not answer")
+        self.log.append(f"setup {self.name}")
+
+    def teardown(self):
+        self.log.append(f"teardown {self.name}")
+
+
+def test_plugs_are_set_up_before_the_steps_and_torn_down_last_first_after_a_failure(tmp_path):
+    log = []
+
+    def failing(ctx):
+        log.append("step")
+        raise CheckFailed("out of tolerance")
+
+    def summary_written(ctx):
+        log.append("teardown step")
+
+    result = run(tmp_path, [Step("s", failing)], teardown=[Step("t", summary_written)],
+                 plugs={"link": _Recorder("link", log), "recording": _Recorder("rec", log)})
+    assert result.exit_code == 1
+    assert log == ["setup link", "setup rec", "step", "teardown step", "teardown rec",
+                   "teardown link"]
+
+
+def test_a_plug_that_cannot_be_set_up_runs_no_step_and_releases_the_others(tmp_path):
+    log = []
+    with pytest.raises(LinkError, match="rec does not answer"):
+        run(tmp_path, [Step("s", lambda ctx: log.append("step"))],
+            plugs={"link": _Recorder("link", log),
+                   "recording": _Recorder("rec", log, fail_setup=True)})
+    assert log == ["setup link", "teardown link"]
+    assert not (tmp_path / "run" / "summary.json").exists()
+
+
+def test_steps_see_the_options_and_hand_results_on_in_the_state(tmp_path):
+    from types import SimpleNamespace
+
+    def first(ctx):
+        ctx.state.value = ctx.options.factor * 2
+
+    def second(ctx):
+        ctx.record_section("seek", {**SEEK_OK, "tracks": ctx.state.value})
+
+    state = SimpleNamespace(value=None)
+    result = run(tmp_path, [Step("a", first), Step("b", second)],
+                 options=SimpleNamespace(factor=21), state=state)
+    assert result.exit_code == 0 and state.value == 42
+    assert result.summary["seek"]["tracks"] == 42
