@@ -29,6 +29,7 @@ import numpy as np
 
 from bench.errors import CheckFailed
 from bench.seek_test import BOARD_DEFAULT_PEAK_M_S
+from bench.units import MM_PER_M
 
 log = logging.getLogger(__name__)
 
@@ -256,8 +257,9 @@ def check_seek_current(controller, plant, fmt, seek: SeekSpec,
         report.peak_current_a[name] = res.peak_current_a
         if res.saturated_ticks:
             raise InterlockError(
-                "current", f"a {seek.tracks}-track seek at {seek.peak_velocity_m_s * 1e3:g} mm/s"
-                f" drives the {name} plant into its {seek.current_limit_a:g} A current limit "
+                "current", f"a {seek.tracks}-track seek at "
+                f"{seek.peak_velocity_m_s * MM_PER_M:g} mm/s drives the {name} plant into its "
+                f"{seek.current_limit_a:g} A current limit "
                 f"for {res.saturated_ticks} ticks")
     log.info("interlock current: peak %.3f A of %.3f A",
              max(report.peak_current_a.values()), seek.current_limit_a)

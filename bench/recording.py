@@ -40,6 +40,7 @@ import numpy as np
 
 from bench.errors import UsageError
 from bench.files import AtomicFile
+from bench.units import MM_PER_M, MV_PER_V
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +49,8 @@ RAW_ENCODING = "fineseek.raw"
 RAW_SCHEMA_TEXT = (b"Consecutive samples of one converter channel as little-endian integers of the "
                    b"channel metadata's numpy dtype; SI value = code * lsb (channel metadata).")
 PLOT_SCHEMA = "fineseek.CapturePlot"
-PLOT_FIELDS = {"vm_mm_s": ("vm", 1e3), "uf_mv": ("uf", 1e3), "vr_mm_s": ("vr", 1e3),
-               "inj_mm_s": ("inj", 1e3)}
+PLOT_FIELDS = {"vm_mm_s": ("vm", MM_PER_M), "uf_mv": ("uf", MV_PER_V),
+               "vr_mm_s": ("vr", MM_PER_M), "inj_mm_s": ("inj", MM_PER_M)}
 LOG_SCHEMA = "foxglove.Log"
 _LOG_LEVELS = {logging.DEBUG: 1, logging.INFO: 2, logging.WARNING: 3, logging.ERROR: 4,
                logging.CRITICAL: 5}

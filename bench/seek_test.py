@@ -51,7 +51,7 @@ import numpy as np
 
 from bench.errors import UsageError
 from bench.steps import Measurement
-from bench.units import MM_PER_M
+from bench.units import MM_PER_M, MS_PER_S, S_PER_MS
 
 if TYPE_CHECKING:
     from bench.board_client import BoardCapture, BoardClient
@@ -190,7 +190,7 @@ class SeekPlan:
         return cls(tracks=raw.get("tracks", d["tracks"].default),
                    peak_velocity_m_s=peak_mm_s / MM_PER_M if peak_mm_s else None,
                    decimation=raw.get("decimation", d["decimation"].default),
-                   arrival_s=raw.get("arrival_ms", d["arrival_s"].default * 1e3) * 1e-3,
+                   arrival_s=raw.get("arrival_ms", d["arrival_s"].default * MS_PER_S) * S_PER_MS,
                    follow_rotations=raw.get("follow_rotations",
                                             d["follow_rotations"].default),
                    hold_rotations=raw.get("hold_rotations", d["hold_rotations"].default),

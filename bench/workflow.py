@@ -17,7 +17,7 @@ import numpy as np
 from bench import progress
 from bench.board_client import BoardCapture, BoardClient, restoring
 from bench.plan import AdjustPlan, EstimatePlan
-from bench.units import MM_PER_M
+from bench.units import M_PER_MM, MM_PER_M
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,7 @@ def run_gain_adjustment(board: BoardClient, cfg, plan: AdjustPlan,
     if rpm is not None:
         board.master.write("rpm", int(round(rpm)))
     rotation_hz = float(board.master.read("rpm")) / 60.0
-    inj = choose_injection(nominal, rotation_hz, amplitude_m_s=plan.amplitude_mm_s * 1e-3,
+    inj = choose_injection(nominal, rotation_hz, amplitude_m_s=plan.amplitude_mm_s * M_PER_MM,
                            min_window_s=plan.min_window_s)
     dec = plan.decimation
     samples = int(round(inj.window_ticks / dec))

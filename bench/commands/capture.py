@@ -8,6 +8,7 @@ from pathlib import Path
 
 from bench.board_client import CHANNELS, MODES
 from bench.connection import add_link_arguments
+from bench.units import M_PER_MM, MM_PER_M, MV_PER_V
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
                 args.mode, samples, decimation=args.decimation, channels=channels,
                 delay_ticks=int(args.settle * ident.loop_rate_hz), rpm=args.rpm,
                 disk=args.disk, injection_hz=args.injection_hz,
-                injection_m_s=None if args.injection_mm_s is None else args.injection_mm_s * 1e-3,
+                injection_m_s=(None if args.injection_mm_s is None
+                               else args.injection_mm_s * M_PER_MM),
                 openloop_v=args.openloop_v, seek_tracks=args.tracks, progress=bar)
         with Recording(args.out) as rec:
             rec.add_metadata("board", {"link": link.description, **ident.to_dict()})
@@ -66,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     if getattr(args, "json", False):
         print(json.dumps(info, indent=2))
     else:
-        rms = ", ".join(f"{c} rms {cap.si(c).std() * 1e3:.4g} {'mV' if c == 'uf' else 'mm/s'}"
+        rms = ", ".join(f"{c} rms {cap.si(c).std() * (MV_PER_V if c == 'uf' else MM_PER_M):.4g} "
+                        f"{'mV' if c == 'uf' else 'mm/s'}"
                         for c in cap.codes)
         print(f"{cap.n_samples} samples at {cap.rate_hz:.0f} Hz ({rms}) -> {args.out}")
     return 0

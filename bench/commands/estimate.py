@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bench.units import MM_PER_M
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the velocity disturbance from MCAP captures",
@@ -96,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     for rpm, e in sorted(speeds.items()):
         a = e.average
         print(f"{rpm:g} rpm, {a.count} capture(s): " + ", ".join(
-            f"{f:.0f} Hz {v * 1e3:.3f}" for f, v in zip(a.frequency_hz[:4], a.amplitude_m_s[:4],
-                                                        strict=True)) + " mm/s")
+            f"{f:.0f} Hz {v * MM_PER_M:.3f}"
+            for f, v in zip(a.frequency_hz[:4], a.amplitude_m_s[:4], strict=True)) + " mm/s")
     print(f"K_c {k_c:.4f}; design speed {design_rpm:g} rpm -> {args.out}")
     return 0

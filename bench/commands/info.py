@@ -7,6 +7,7 @@ import argparse
 import json
 
 from bench.connection import add_link_arguments
+from bench.units import MM_PER_M
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     i, s, c = data["identification"], data["status"], data["controller"]
     print(f"board       {i['board']}, firmware {i['firmware']} ({data['link']})")
-    print(f"converters  {i['adc_bits']}-bit ADCs, v_m +-{i['vm_full_scale_m_s'] * 1e3:.0f} mm/s, "
+    print(f"converters  {i['adc_bits']}-bit ADCs, "
+          f"v_m +-{i['vm_full_scale_m_s'] * MM_PER_M:.0f} mm/s, "
           f"u_f +-{i['uf_full_scale_v']:.3f} V, {i['dac_bits']}-bit DAC")
     print(f"loop        {i['loop_rate_hz']:.0f} Hz, delay {i['delay_ticks']} tick(s), "
           f"format {i['dsp']['name']} (Q{i['dsp']['coef_bits'] - i['dsp']['coef_frac'] - 1}."

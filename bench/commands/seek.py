@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from bench.connection import add_link_arguments
+from bench.units import MM_PER_M
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,6 +55,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"seek {abs(score.tracks)} tracks ({score.distance_m * 1e6:.2f} um): "
               f"{'PASS' if score.passed else 'FAIL'}")
         for c in score.checks:
-            print(f"  {c.label:<45} {c.value_m_s * 1e3:7.3f} mm/s  (<= {c.spec.limit} "
-                  f"{c.limit_m_s * 1e3:.3f} mm/s)  {'pass' if c.passed else 'FAIL'}")
+            print(f"  {c.label:<45} {c.value_m_s * MM_PER_M:7.3f} mm/s  (<= {c.spec.limit} "
+                  f"{c.limit_m_s * MM_PER_M:.3f} mm/s)  {'pass' if c.passed else 'FAIL'}")
     return 0 if score.passed else EXIT_CHECK_FAILED

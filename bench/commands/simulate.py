@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
+from bench.units import M_PER_MM, MM_PER_M, MV_PER_V
 
 log = logging.getLogger(__name__)
 
@@ -54,16 +55,16 @@ def summarize(cap: Any) -> dict[str, Any]:
     for f, amp in zip(h.get("frequency_hz", []), h.get("amplitude_m_s", []), strict=True):
         z = 2 * np.mean((vm - vm.mean()) * np.exp(-2j * np.pi * f * n / cap.rate_hz))
         harmonics.append({"frequency_hz": round(float(f), 3),
-                          "disk_amplitude_mm_s": round(float(amp) * 1e3, 4),
-                          "vm_amplitude_mm_s": round(float(abs(z)) * 1e3, 4)})
+                          "disk_amplitude_mm_s": round(float(amp) * MM_PER_M, 4),
+                          "vm_amplitude_mm_s": round(float(abs(z)) * MM_PER_M, 4)})
     return {
         "mode": cap.mode, "samples": len(cap), "rate_hz": cap.rate_hz,
         "rpm": cap.truth.get("rpm"), "disk": cap.truth.get("disk"),
-        "vm_rms_mm_s": round(float(np.sqrt(np.mean(vm ** 2))) * 1e3, 4),
-        "vm_ac_rms_mm_s": round(float(vm.std()) * 1e3, 4),
-        "vm_mean_mm_s": round(float(vm.mean()) * 1e3, 4),
-        "uf_rms_mv": round(float(np.sqrt(np.mean(uf ** 2))) * 1e3, 4),
-        "vm_peak_mm_s": round(float(np.abs(vm).max()) * 1e3, 4),
+        "vm_rms_mm_s": round(float(np.sqrt(np.mean(vm ** 2))) * MM_PER_M, 4),
+        "vm_ac_rms_mm_s": round(float(vm.std()) * MM_PER_M, 4),
+        "vm_mean_mm_s": round(float(vm.mean()) * MM_PER_M, 4),
+        "uf_rms_mv": round(float(np.sqrt(np.mean(uf ** 2))) * MV_PER_V, 4),
+        "vm_peak_mm_s": round(float(np.abs(vm).max()) * MM_PER_M, 4),
         "saturation": cap.truth.get("saturation", {}),
         "harmonics": harmonics,
     }
@@ -96,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--seconds must be > 0, got {args.seconds}")
     kwargs: dict[str, Any] = {}
     if args.mode == "inject":
-        kwargs = {"injection_hz": args.injection_hz, "injection_m_s": args.injection_mm_s * 1e-3}
+        kwargs = {"injection_hz": args.injection_hz,
+                  "injection_m_s": args.injection_mm_s * M_PER_MM}
     elif args.mode == "openloop":
         kwargs = {"injection_hz": args.injection_hz, "injection_v": args.injection_v}
     elif args.mode == "seek":
