@@ -132,6 +132,39 @@ class BoardFormat:
         return [f"{k} {getattr(self, k)!r} (board: {getattr(other, k)!r})"
                 for k in self.INTEGER_FIELDS if getattr(self, k) != getattr(other, k)]
 
+    # -- what fits -----------------------------------------------------------------------------
+    def controller_problem(self, sections: Any, shifts: Any, gain: int) -> str | None:
+        """Why a controller's integers do not fit this format, or None if they do.
+
+        Parameters
+        ----------
+        sections : sequence of sequences of int, shape (n, 5)
+            ``b0 b1 b2 a1 a2`` per section, ``coef_frac`` fractional bits.
+        shifts : sequence of int, shape (n,)
+            Numerator shift per section.
+        gain : int
+            The int32 gain register, ``gain_frac`` fractional bits.
+
+        Returns
+        -------
+        str or None
+            One line naming the first problem.
+        """
+        rows = [[int(v) for v in row] for row in sections]
+        shifts = [int(s) for s in shifts]
+        if len(rows) != len(shifts):
+            return "sections and shifts differ in count"
+        if not 1 <= len(rows) <= self.max_sections:
+            return f"{len(rows)} sections; the board runs 1..{self.max_sections}"
+        words = [v for row in rows for v in row]
+        if min(words) < self.coef_min or max(words) > self.coef_max:
+            return f"a coefficient overflows the {self.coef_bits}-bit word"
+        if min(shifts) < self.shift_min or max(shifts) > self.shift_max:
+            return f"a section shift is outside {self.shift_min}..{self.shift_max}"
+        if not -(1 << 31) <= int(gain) < (1 << 31):
+            return "the gain register overflows its 32-bit word"
+        return None
+
     # -- converters and timing -----------------------------------------------------------------
     @property
     def vm_lsb_m_s(self) -> float:

@@ -58,17 +58,9 @@ class FixedPointController:
 
     def validate(self) -> None:
         """Raise :class:`FormatError` if anything falls outside the format."""
-        f = self.fmt
-        if self.sections.shape[0] != self.shifts.shape[0]:
-            raise FormatError("sections and shifts differ in count")
-        if not 1 <= self.n_sections <= f.max_sections:
-            raise FormatError(f"{self.n_sections} sections; the board runs 1..{f.max_sections}")
-        if self.sections.min() < f.coef_min or self.sections.max() > f.coef_max:
-            raise FormatError(f"a coefficient overflows the {f.coef_bits}-bit word")
-        if self.shifts.min() < f.shift_min or self.shifts.max() > f.shift_max:
-            raise FormatError(f"a section shift is outside {f.shift_min}..{f.shift_max}")
-        if not f.coef_min <= self.gain <= f.coef_max:
-            raise FormatError("the gain register overflows its 32-bit word")
+        problem = self.fmt.controller_problem(self.sections, self.shifts, self.gain)
+        if problem is not None:
+            raise FormatError(problem)
 
     def float_sos(self) -> np.ndarray:
         """The sections as a float SOS array ``[b0 b1 b2 1 a1 a2]`` per row, shifts and gain
