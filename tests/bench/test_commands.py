@@ -245,3 +245,38 @@ def test_a2l_into_a_missing_folder_is_a_usage_error(tmp_path, capsys):
 def test_emulate_with_a_bad_can_spec_is_a_usage_error(capsys):
     assert run_cli("emulate", "--can", "socketcan") == 2
     assert "INTERFACE:CHANNEL" in _one_line(capsys.readouterr().err)
+
+
+# -- the link options, one definition ------------------------------------------------------
+@pytest.mark.parametrize("argv", [
+    ["run", "--baud", "115200"], ["info", "--baudrate", "115200"],
+    ["emulate", "--serial", "pty", "--baud", "115200"],
+    ["emulate", "--serial", "pty", "--baudrate", "115200"],
+    ["a2l", "--baud", "115200"],
+])
+def test_every_command_takes_the_sxi_rate_by_the_same_name(argv):
+    from bench.cli import build_parser
+
+    assert build_parser().parse_args(argv).baud == 115200
+
+
+def test_a2l_describes_can_fd_alike_by_the_new_and_the_old_spelling(tmp_path):
+    new, old = tmp_path / "new.a2l", tmp_path / "old.a2l"
+    assert run_cli("a2l", "-o", new, "--fd", "--data-bitrate", "2000000",
+                   "--bitrate", "500000") == 0
+    assert run_cli("a2l", "-o", old, "--can-fd", "2000000", "--can-bitrate", "500000") == 0
+    text = new.read_text()
+    assert text == old.read_text()
+    assert "500000" in text and "2000000" in text
+
+
+def test_design_into_a_missing_folder_is_one_line_and_writes_nothing(tmp_path, capsys):
+    from pathlib import Path
+
+    import design
+
+    cfg = Path(design.__file__).with_name("default_design.toml")
+    out = tmp_path / "no" / "such" / "design.json"
+    assert run_cli("design", "--config", cfg, "--out", out) == 2
+    assert "cannot write" in _one_line(capsys.readouterr().err)
+    assert not out.parent.exists()
