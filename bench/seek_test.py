@@ -51,6 +51,7 @@ import numpy as np
 
 from bench.errors import UsageError
 from bench.steps import Measurement
+from bench.units import MM_PER_M, MS_PER_S, S_PER_MS
 
 if TYPE_CHECKING:
     from bench.board_client import BoardCapture, BoardClient
@@ -82,7 +83,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-MM_PER_M = 1e3
 
 #: Peak velocity of the seek's reference profile unless ``[seek] peak_velocity_mm_s`` says
 #: otherwise, m/s: a 200-track move in 19.7 ms, which a one-degree-of-freedom velocity loop at
@@ -190,7 +190,7 @@ class SeekPlan:
         return cls(tracks=raw.get("tracks", d["tracks"].default),
                    peak_velocity_m_s=peak_mm_s / MM_PER_M if peak_mm_s else None,
                    decimation=raw.get("decimation", d["decimation"].default),
-                   arrival_s=raw.get("arrival_ms", d["arrival_s"].default * 1e3) * 1e-3,
+                   arrival_s=raw.get("arrival_ms", d["arrival_s"].default * MS_PER_S) * S_PER_MS,
                    follow_rotations=raw.get("follow_rotations",
                                             d["follow_rotations"].default),
                    hold_rotations=raw.get("hold_rotations", d["hold_rotations"].default),

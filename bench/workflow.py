@@ -1,11 +1,9 @@
-"""The steps of a bench run (docs/run.md, "The steps of a run") and the helpers
-that the single-step commands reuse.
+"""The board work of a run's steps (docs/run.md, "The steps of a run") that the single-step
+commands reuse: the loop gain adjustment, the disturbance captures and their estimates.
 
-Each step is a function of a :class:`bench.steps.RunContext`. Plugs: ``"board"`` (a
-:class:`bench.board_client.BoardClient`), ``"link"`` (the :class:`bench.connection.Link`),
-``"config"`` (a :class:`design.config.DesignConfig`), ``"plan"`` (a
-:class:`bench.plan.RunPlan`) and ``"recording"`` (a :class:`bench.recording.Recording` or
-None). Results pass between steps in ``ctx.state``.
+These are functions of a :class:`~bench.board_client.BoardClient`, a design configuration and
+a plan, not of a run context: ``fineseek run`` calls them from its steps
+(:mod:`bench.run_steps`), ``fineseek adjust`` and ``fineseek estimate`` on their own.
 """
 
 from __future__ import annotations
@@ -19,10 +17,10 @@ import numpy as np
 from bench import progress
 from bench.board_client import BoardCapture, BoardClient, restoring
 from bench.plan import AdjustPlan, EstimatePlan
+from bench.units import M_PER_MM, MM_PER_M
 
 log = logging.getLogger(__name__)
 
-MM = 1e3
 
 
 # ----------------------------------------------------------------------------------------------
@@ -33,22 +31,6 @@ def nominal_plant_tf(cfg, k_c: float = 1.0):
     """``K_v P_fn`` with the driver pole (V -> m/s), the nominal gain scaled by ``k_c``."""
     plant = cfg.plant.scaled(k_c) if k_c != 1.0 else cfg.plant
     return plant.tf(driver=True)
-
-
-def to_design_controller(fixed, fmt):
-    """A protocol FixedPointController as a design QuantizedController (same integers)."""
-    from design.fixedpoint import QuantizedController
-
-    return QuantizedController(np.asarray(fixed.sections), np.asarray(fixed.shifts),
-                               int(fixed.gain), fmt)
-
-
-def to_board_controller(quantized, dsp):
-    """A design QuantizedController as a protocol FixedPointController (same integers)."""
-    from protocol.dsp_format import FixedPointController
-
-    return FixedPointController(np.asarray(quantized.sections), np.asarray(quantized.shifts),
-                                int(quantized.gain), dsp)
 
 
 def record_capture(rec, cap: BoardCapture, name: str) -> None:
@@ -80,15 +62,13 @@ def run_gain_adjustment(board: BoardClient, cfg, plan: AdjustPlan,
     )
     from design.loop import DiscreteLoop
 
-    ident = board.identify()
-    fmt = ident.design_format()
+    fmt = board.identify().format
     running = board.running_controller()
-    nominal = DiscreteLoop(nominal_plant_tf(cfg), to_design_controller(running.controller, fmt),
-                           fmt)
+    nominal = DiscreteLoop(nominal_plant_tf(cfg), running.controller, fmt)
     if rpm is not None:
         board.master.write("rpm", int(round(rpm)))
     rotation_hz = float(board.master.read("rpm")) / 60.0
-    inj = choose_injection(nominal, rotation_hz, amplitude_m_s=plan.amplitude_mm_s * 1e-3,
+    inj = choose_injection(nominal, rotation_hz, amplitude_m_s=plan.amplitude_mm_s * M_PER_MM,
                            min_window_s=plan.min_window_s)
     dec = plan.decimation
     samples = int(round(inj.window_ticks / dec))
@@ -140,12 +120,12 @@ class SpeedEstimate:
 
     def section(self) -> dict[str, Any]:
         a = self.average
-        return {"harmonics": [{"frequency_hz": float(f), "amplitude_mm_s": float(v * MM)}
+        return {"harmonics": [{"frequency_hz": float(f), "amplitude_mm_s": float(v * MM_PER_M)}
                               for f, v in zip(a.frequency_hz, a.amplitude_m_s, strict=True)],
                 "disks": int(a.count),
                 "spread": [float(s) for s in a.spread] if a.count > 1 else [],
-                "max_mm_s": [float(v * MM) for v in a.amplitude_max_m_s],
-                "bias_mm_s": float(np.mean([e.bias_m_s for e in self.estimates]) * MM)}
+                "max_mm_s": [float(v * MM_PER_M) for v in a.amplitude_max_m_s],
+                "bias_mm_s": float(np.mean([e.bias_m_s for e in self.estimates]) * MM_PER_M)}
 
 
 def estimate_speeds(captures: dict[float, list], cfg, k_c: float, plan: EstimatePlan,
