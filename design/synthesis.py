@@ -50,11 +50,13 @@ Implementable mode
 ------------------
 With ``options.implementable`` the performance output is stacked with
 
-* ``kappa W_T v``: the unmodelled dynamics (secondary modes anywhere in a band, delay, driver
-  pole; :mod:`design.unmodelled`) as a multiplicative uncertainty covered by ``W_T``; with
-  ``kappa >= gamma`` the certificate includes ``|W_T T| <= gamma / kappa <= 1`` on the whole box,
-  i.e. robust stability for every member of the family (small gain). ``kappa`` starts at the
-  floor and is raised to the certified gamma if that ends above it;
+* ``t W_T T / oversize``: the unmodelled dynamics (secondary modes anywhere in a band, delay,
+  driver pole; :mod:`design.unmodelled`) as a multiplicative uncertainty covered by ``W_T``.
+  The certificate then gives ``|Delta T| <= gamma / t`` on the whole box, so ``t >= gamma``
+  means robust stability for every member of the family (small gain). ``t`` is the scalar
+  search's gamma (the search itself runs with ``t = 1``, which is safe), raised to the
+  certified gamma if that ends above it; the mode sweep of the verification weighs it harder
+  if a phase margin with some member falls below ``min_phase_margin_deg``;
 * ``u_f / K_max``: the v_m noise amplified into the current limit (``|K S| <= K_max gamma``);
 * optionally (``max_sensitivity > 0``) ``v_e / M_s``.
 
