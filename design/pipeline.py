@@ -139,8 +139,9 @@ def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,
     harmonics while following the track.
 
     ``[weight_fit]`` keys: ``margin``, ``max_order``, ``dc_max`` (the base fit) and
-    ``peak_above``, ``peak_zeta`` (a gain peak for every harmonic whose L_min exceeds
-    ``peak_above``: :func:`design.weight_fit.with_harmonic_peaks`).
+    ``peak_above``, ``peak_zeta``, ``max_peaks`` (a gain peak for each of the at most
+    ``max_peaks`` tallest harmonics whose L_min exceeds ``peak_above``:
+    :func:`design.weight_fit.with_harmonic_peaks`).
     """
     opts = cfg.section("weight_fit")
     f = np.atleast_1d(np.asarray(frequency_hz, dtype=float))
@@ -158,7 +159,8 @@ def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,
                                     margin=float(opts.get("margin", 0.05)),
                                     max_order=int(opts.get("max_order", 3)),
                                     dc_max=float(opts.get("dc_max", 0.5)),
-                                    zeta_z=float(opts.get("peak_zeta", 1.0)))
+                                    zeta_z=float(opts.get("peak_zeta", 1.0)),
+                                    max_peaks=int(opts.get("max_peaks", 2)))
     return weight
 
 

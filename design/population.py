@@ -3,7 +3,8 @@
 The paper's point is a controller design that holds for every drive of a model line, not just
 the one on the bench. :func:`draw_drives` draws reproducible random drives (actuator gain far
 off nominal, as the gain adjustment must handle, alpha and beta anywhere in the coefficient box,
-disks from gentle to harsh at 6X and 12X), and :func:`predict` takes one drive through what a
+disks from gentle to harsh at 6X and 12X: the eccentricity's fundamental up to 12 mm/s above the
+track geometry's decaying harmonics), and :func:`predict` takes one drive through what a
 bench run does with it:
 
 1. the gain adjustment's K_c (the drive's true gain ratio, optionally with a relative error);
@@ -153,14 +154,19 @@ class Prediction:
 def draw_drives(n: int, seed: int, cfg: DesignConfig | None = None, *,
                 gain_range: tuple[float, float] = (0.5, 2.0),
                 fundamental_range_m_s: tuple[float, float] = (0.5e-3, 12e-3),
-                decay_range: tuple[float, float] = (0.4, 0.8), harmonics: int = 8,
-                speeds_rpm: tuple[float, ...] = (3600.0, 7200.0)) -> list[Drive]:
+                second_range_m_s: tuple[float, float] = (0.3e-3, 1.0e-3),
+                decay_range: tuple[float, float] = (0.6, 0.85), harmonics: int = 8,
+                speeds_rpm: tuple[float, ...] = (3600.0, 7200.0),
+                reference_rpm: float = 7200.0) -> list[Drive]:
     """``n`` random drives, reproducible by ``seed``.
 
     Actuator gain log-uniform in ``gain_range``; alpha and beta uniform in the configuration's
-    coefficient box; the fundamental log-uniform in ``fundamental_range_m_s``, each further
-    harmonic the previous one times a decay uniform in ``decay_range``; phases uniform; the
-    speed drawn from ``speeds_rpm``.
+    coefficient box; the speed drawn from ``speeds_rpm``; phases uniform. The disk follows the
+    physics of the emulated one: the fundamental is the eccentricity's (log-uniform in
+    ``fundamental_range_m_s``), the higher harmonics come from the track geometry, whatever
+    the eccentricity: the second uniform in ``second_range_m_s`` at ``reference_rpm`` (scaled
+    with the speed, like the disturbance) but at most 0.8 of the fundamental, each further one
+    the previous times a decay uniform in ``decay_range``.
     """
     if n < 1:
         raise DesignError(f"a population needs at least one drive, got {n}")
@@ -172,11 +178,12 @@ def draw_drives(n: int, seed: int, cfg: DesignConfig | None = None, *,
         gain = float(np.exp(rng.uniform(*np.log(gain_range))))
         alpha = nom.alpha + box.alpha * rng.uniform(-1.0, 1.0)
         beta = nom.beta + box.beta * rng.uniform(-1.0, 1.0)
+        rpm = float(rng.choice(speeds_rpm))
         fund = float(np.exp(rng.uniform(*np.log(fundamental_range_m_s))))
+        second = min(rng.uniform(*second_range_m_s) * rpm / reference_rpm, 0.8 * fund)
         decay = rng.uniform(*decay_range)
-        amps = fund * decay ** np.arange(harmonics)
-        out.append(Drive(i, gain, Actuator(nom.k * gain, alpha, beta),
-                         float(rng.choice(speeds_rpm)), amps,
+        amps = np.concatenate([[fund], second * decay ** np.arange(harmonics - 1)])
+        out.append(Drive(i, gain, Actuator(nom.k * gain, alpha, beta), rpm, amps,
                          rng.uniform(0.0, 2 * np.pi, harmonics)))
     return out
 

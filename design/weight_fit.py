@@ -201,7 +201,8 @@ def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 
 
 def with_harmonic_peaks(req: LoopGainRequirement, peak_above: float, margin: float = 0.05,
                         max_order: int = 3, dc_max: float = 0.5, floor: float = 0.5,
-                        zeta_z: float = 1.0) -> tuple[control.TransferFunction, list[dict]]:
+                        zeta_z: float = 1.0, max_peaks: int = 2
+                        ) -> tuple[control.TransferFunction, list[dict]]:
     """A weight for a requirement with isolated tall harmonics: a low-order fit under a cap,
     times one second-order peak per harmonic above it.
 
@@ -226,6 +227,11 @@ def with_harmonic_peaks(req: LoopGainRequirement, peak_above: float, margin: flo
         As for :func:`fit_weight` (the base fit).
     zeta_z : float
         Damping of the peak's zeros: its width (the peak's poles have ``zeta_z / g_h``).
+    max_peaks : int
+        At most this many peaks (the tallest points); the cap of the base fit rises to the
+        next-tallest point instead. Each peak adds two states to W and so to the full-order
+        controller, which must fit the board (a disk whose first harmonics all stand tall
+        would otherwise give a weight of order 15).
 
     Returns
     -------
@@ -237,6 +243,13 @@ def with_harmonic_peaks(req: LoopGainRequirement, peak_above: float, margin: flo
         return fit_weight(req, margin, max_order, dc_max, floor).weight, []
     if not zeta_z > 0:
         raise DesignError(f"peak zeta must be > 0, got {zeta_z}")
+    if max_peaks < 0:
+        raise DesignError(f"max_peaks must be >= 0, got {max_peaks}")
+    tall = np.sort(req.l_min[req.l_min > peak_above])[::-1]
+    if tall.size > max_peaks:
+        peak_above = float(tall[max_peaks])  # the base fit covers the rest
+        if max_peaks == 0:
+            return fit_weight(req, margin, max_order, dc_max, floor).weight, []
     capped = LoopGainRequirement(req.freq_hz, np.minimum(req.l_min, peak_above), req.vd_m_s,
                                  req.vr_m_s, req.v_emx_m_s)
     weight = fit_weight(capped, margin, max_order, dc_max, floor).weight

@@ -16,7 +16,7 @@ def test_drives_are_drawn_reproducibly_over_the_ranges_asked():
     alphas = np.array([d.actuator.alpha for d in a])
     assert np.all(np.abs(alphas - 420.0) <= cfg.plant.bounds.alpha)
     fund = np.array([d.harmonics_m_s[0] for d in a])
-    assert fund.min() >= 0.5e-3 and fund.max() <= 12e-3
+    assert fund.min() >= 0.5e-3 and fund.max() <= 12e-3 and fund.max() > 6e-3
     assert {d.rpm for d in a} == {3600.0, 7200.0}
     assert all(np.all(np.diff(d.harmonics_m_s) < 0) for d in a)  # decaying harmonics
 
