@@ -32,11 +32,15 @@ of the measured size, each with its weights redrawn from the same chi^2 distribu
 reports its percentile intervals alongside.
 
 Secondary mode. Fitted from a set of starting frequencies across the band; it is kept when
-the F-test of the nested fits rejects "no mode" at ``mode_alpha`` (default 1e-3) after a
-Sidak correction for the search over the mode's frequency (a narrow mode can sit on any of
-the n points: ``p = 1 - (1 - p_F)^n``; uncorrected, 3 % of sweeps without a mode pass at
-1e-3), the fitted frequency lies inside the measured band and its gain is at least 3
-standard deviations from zero.
+the F-test of the nested fits rejects "no mode" at ``mode_alpha`` (default 1e-3), the fitted
+frequency lies inside the measured band and its gain is at least 3 standard deviations from
+zero. The test statistic is the chi^2 improvement per added parameter,
+``F = (chi2_0 - chi2_1) / 3``, divided by any excess of ``chi2_1`` over what its weights
+predict; against estimated weights it is an ``F(3, nu)`` variable (``chi^2_3 / 3`` for known
+weights). Its p-value is Sidak-corrected for the search over the mode's frequency, since a
+narrow mode can sit on any one of the n points: ``p = 1 - (1 - p_F)^n``. (The textbook
+nested-model F-test, ``F(3, 2n - 6)`` without the correction, passes 3 % of sweeps that have
+no mode at 1e-3.)
 """
 
 from __future__ import annotations
@@ -260,7 +264,7 @@ class ModeTest:
     Attributes
     ----------
     f_statistic : float
-        F statistic of the nested fits (NaN when no mode fit was made).
+        F statistic of the nested fits (module docstring; NaN when no mode fit was made).
     p_value : float
         Its p-value, corrected for the search over the mode's frequency:
         ``1 - (1 - p_F)^n_points`` (Sidak).
@@ -603,16 +607,23 @@ def fit_plant(f_hz: np.ndarray, g: np.ndarray, g_std: np.ndarray, nominal: Plant
 
 def _mode_test(base: ModelFit, with_mode: ModelFit, band: tuple[float, float], alpha: float
                ) -> ModeTest:
-    n = 2 * base.residuals.size
+    """The secondary-mode decision (module docstring)."""
+    n_pts = base.residuals.size
     dp = with_mode.n_parameters - base.n_parameters
     c0, c1 = base.chi2, with_mode.chi2
     if c1 >= c0:
         return ModeTest(0.0, 1.0, False, "a secondary mode does not improve the fit")
-    fstat = ((c0 - c1) / dp) / (c1 / (n - with_mode.n_parameters))
-    p_one = float(scipy.stats.f.sf(fstat, dp, n - with_mode.n_parameters))
+    nu = with_mode.weight_dof
+    expected = with_mode.dof * (nu / (nu - 2.0) if math.isfinite(nu) else 1.0)
+    excess = max(1.0, c1 / expected)
+    fstat = (c0 - c1) / dp / excess
+    # the weights are estimates with nu degrees of freedom: the improvement is a chi^2_dp over
+    # an inverse-chi^2_nu weight, an F(dp, nu) (a chi^2_dp / dp for known weights)
+    p_one = float(scipy.stats.f.sf(fstat, dp, nu) if math.isfinite(nu)
+                  else scipy.stats.chi2.sf(fstat * dp, dp))
     # the mode's frequency was searched over the band: a narrow mode can sit on any one of the
     # points, so the chance that the best of them passes is Sidak-corrected by their number
-    p = float(-np.expm1(base.residuals.size * np.log1p(-min(p_one, 1.0 - 1e-16))))
+    p = float(-np.expm1(n_pts * np.log1p(-min(p_one, 1.0 - 1e-16))))
     md = with_mode.mode
     g = with_mode.parameters["g"]
     if p >= alpha:
@@ -624,8 +635,7 @@ def _mode_test(base: ModelFit, with_mode: ModelFit, band: tuple[float, float], a
     if abs(g.value) < 3 * g.std:
         return ModeTest(fstat, p, False, f"mode gain {g.value:.3g} is within 3 sigma of zero")
     return ModeTest(fstat, p, True, f"F-test p = {p:.3g} < {alpha:g} (search-corrected): "
-                    f"secondary mode at "
-                    f"{md.freq_hz:.1f} Hz, Q {md.q:.1f}")
+                    f"secondary mode at {md.freq_hz:.1f} Hz, Q {md.q:.1f}")
 
 
 def measured_margins(loop: control.FrequencyResponseData) -> MeasuredMargins:

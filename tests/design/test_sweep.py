@@ -6,10 +6,10 @@ The synthetic board (:func:`simulate_sweep`) closes the exact discrete loop of d
 at 500 kHz, with what the emulated board adds: white v_m noise of 0.2 mm/s rms, the disk's
 eight rotation harmonics and a DC bias at v_m, the 12-bit v_m and u_f converters (u_f with
 60 uV of noise), the injection generated in v_m LSB with 16 fractional bits and captured
-rounded to whole LSB, and the board's CIC decimation. Everything is linear except the
-converters, which quantize the recorded codes (the loop itself runs on the unquantized v_m;
-with 2 LSB rms of noise in front of the converter the difference is white noise of
-LSB / sqrt(12), 0.03 mm/s rms).
+rounded to whole LSB, and the board's CIC decimation. The loop is linear: the v_m
+converter's rounding, which sits inside the loop, enters as the white uniform noise of
+LSB / sqrt(12) (0.03 mm/s rms) that it is with 2 LSB rms of noise in front of the converter;
+the u_f converter and the inj channel, outside the loop, round the recorded codes exactly.
 """
 
 from __future__ import annotations
@@ -123,14 +123,19 @@ class _Modal:
 
 def _cic(codes: np.ndarray, d: int, samples: int, shift: int = 0) -> np.ndarray:
     """The board's decimation (docs/board.md): three moving sums of d, every d-th kept,
-    divided by d^3 (and 2^shift) with rounding half up."""
-    y = np.asarray(codes, dtype=np.int64)
+    divided by d^3 (and 2^shift) with rounding half up. Integer codes are filtered exactly;
+    float "codes" (v_m with its in-loop quantization as noise) are rounded at the output only,
+    like the board's output rounding."""
+    y = np.asarray(codes)
+    y = y.astype(np.int64) if np.issubdtype(y.dtype, np.integer) else y.astype(float)
     if d > 1:
         for _ in range(3):
             c = np.concatenate(([0], np.cumsum(y)))
             y = c[d:] - c[:-d]
     y = y[::d][:samples]
     den = d ** 3 << shift
+    if y.dtype == float:
+        return np.floor(y / den + 0.5) if d > 1 else y
     return (y + den // 2) // den if den > 1 else y
 
 
@@ -154,7 +159,10 @@ def simulate_sweep(plan, board: SyntheticBoard, seed: int = 0,
     tick = 0
 
     def disturbance(n: int) -> np.ndarray:
-        return board.noise_m_s * rng.standard_normal(n)
+        """v_m noise, and the v_m converter's rounding as the white uniform noise it is with
+        2 LSB rms of noise in front of it: the loop runs on the rounded v_m."""
+        x = board.noise_m_s * rng.standard_normal(n)
+        return x + lsb * rng.uniform(-0.5, 0.5, n) if board.quantize else x
 
     def steady(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """v_m and DAC parts of the bias and the harmonics (steady state), ticks k."""
@@ -187,9 +195,9 @@ def simulate_sweep(plan, board: SyntheticBoard, seed: int = 0,
         tick += n
         sl = slice(p.settle_ticks, n)
         if board.quantize:
-            codes = {"vm": np.clip(np.floor(vm[sl] / lsb + 0.5), -2048, 2047),
-                     "uf": np.clip(np.floor(uf[sl] / uf_lsb + 0.5), -2048, 2047),
-                     "inj": inj_q16[sl]}
+            codes = {"vm": vm[sl] / lsb,           # already rounded, in the loop (see above)
+                     "uf": np.clip(np.floor(uf[sl] / uf_lsb + 0.5), -2048, 2047).astype(int),
+                     "inj": inj_q16[sl].astype(np.int64)}
             cap = {"vm": _cic(codes["vm"], d, p.samples) * lsb,
                    "uf": _cic(codes["uf"], d, p.samples) * uf_lsb,
                    "inj": _cic(codes["inj"], d, p.samples, 16) * lsb}
