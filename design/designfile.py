@@ -16,7 +16,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import control
 import numpy as np
@@ -26,6 +26,10 @@ import scipy.signal as sig
 from design.errors import DesignError
 from design.fixedpoint import BoardFormat, QuantizedController
 from design.loop import controller_ss, discrete_plant
+
+if TYPE_CHECKING:
+    from design.identify import Identification
+    from design.sweep import SweepResult
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +71,8 @@ MAT_VARIABLES: dict[str, str] = {
     "id_G_num": "identified plant K_v V_f P(s) numerator, V to m/s",
     "id_G_den": "identified plant denominator",
     "id_Gd_A": "identified discrete plant (ZOH, delay) state space A, at Ts",
-    "id_Gd_B": "... B", "id_Gd_C": "... C", "id_Gd_D": "... D",
+    "id_Gd_B": "identified discrete plant B", "id_Gd_C": "identified discrete plant C",
+    "id_Gd_D": "identified discrete plant D",
     "id_chi2": "chi-square of the fit", "id_dof": "its degrees of freedom",
     "id_pm_deg": "measured phase margin, deg", "id_gm_db": "measured gain margin, dB (Inf: "
                                                            "none in the band)",
@@ -279,8 +284,9 @@ def _tf_rows(sys: control.TransferFunction) -> tuple[np.ndarray, np.ndarray]:
     return _row(sys.num[0][0]), _row(sys.den[0][0])
 
 
-def write_mat(path: str | Path, design: Mapping | LoadedDesign, identified=None,
-              sweep=None) -> Path:
+def write_mat(path: str | Path, design: Mapping | LoadedDesign,
+              identified: Identification | None = None,
+              sweep: SweepResult | None = None) -> Path:
     """Write a design (and an identified plant, a measured sweep) to a MATLAB .mat file.
 
     Parameters
@@ -338,13 +344,14 @@ def write_mat(path: str | Path, design: Mapping | LoadedDesign, identified=None,
                   "meas_T_std": _col(sweep.T_std), "meas_G_std": _col(sweep.G_std),
                   "meas_coherence": _col(sweep.coherence)})
     unknown = sorted(set(v) - set(MAT_VARIABLES))
-    assert not unknown, unknown
+    if unknown:  # every variable written is documented in MAT_VARIABLES (and docs/sweep.md)
+        raise DesignFileError(f"undocumented .mat variable(s): {', '.join(unknown)}")
     scipy.io.savemat(str(out), v, do_compression=True, oned_as="column")
     log.info("wrote %s: %d variables", out, len(v))
     return out
 
 
-def _identified_vars(ident, fmt: BoardFormat) -> dict[str, Any]:
+def _identified_vars(ident: Identification, fmt: BoardFormat) -> dict[str, Any]:
     fit = ident.fit
     names = ("k", "alpha", "beta")
     pars = [fit.parameters[n] for n in names]

@@ -197,3 +197,28 @@ def test_identified_true_plant_is_in_the_mat_file(tmp_path, design_json, identif
     assert m["id_k"] == pytest.approx(TRUE.k, rel=0.01)
     assert m["id_alpha"] == pytest.approx(TRUE.alpha, rel=0.01)
     assert "meas_G" not in m                                           # no sweep given
+
+
+def test_reads_what_the_design_pipeline_writes(tmp_path):
+    """The contract with design/pipeline.py: its design.json, through json, loads as the same
+    controller (continuous, and discrete as the board's integers make it)."""
+    from design.config import DesignConfig
+    from design.discretize import zpk_response
+    from design.pipeline import run_design
+
+    result = run_design(DesignConfig.default())
+    p = tmp_path / "design.json"
+    p.write_text(json.dumps(result.to_dict()))
+    d = load(p)
+    s = 2j * np.pi * _f()
+    np.testing.assert_allclose(np.squeeze(d.controller(s)),
+                               np.squeeze(result.synthesis.controller(s)), rtol=1e-9)
+    np.testing.assert_allclose(np.squeeze(d.weight(s)), np.squeeze(result.weight(s)),
+                               rtol=1e-9)
+    z = np.exp(2j * np.pi * _f() / FS)
+    np.testing.assert_allclose(np.squeeze(d.discrete_ss(z)),
+                               zpk_response(*result.realization.controller.zpk_phys(), z),
+                               rtol=1e-6)
+    m = scipy.io.loadmat(write_mat(tmp_path / "design.mat", result.to_dict()), squeeze_me=True)
+    np.testing.assert_array_equal(np.atleast_2d(m["Q_sections"]),
+                                  result.realization.controller.sections)
