@@ -126,6 +126,7 @@ class LoadedDesign:
 
     @property
     def fmt(self) -> BoardFormat:
+        """The board format the integers are for."""
         return self.quantized.fmt
 
 

@@ -102,6 +102,7 @@ class SecondaryMode:
     q: float
 
     def tf(self) -> control.TransferFunction:
+        """The mode as a python-control transfer function, current [A] to velocity [m/s]."""
         w = 2 * math.pi * self.freq_hz
         return control.tf([self.g, 0.0], [1.0, w / self.q, w * w])
 
@@ -250,10 +251,12 @@ class ModelFit:
 
     @property
     def reduced_chi2(self) -> float:
+        """``chi2 / dof`` (about ``nu / (nu - 2)`` when the model fits, weights estimated)."""
         return self.chi2 / self.dof
 
     @property
     def n_parameters(self) -> int:
+        """Fitted parameters (3, or 6 with a mode)."""
         return len(self.parameters)
 
 
@@ -341,6 +344,7 @@ class Identification:
 
     @property
     def actuator(self) -> Actuator:
+        """The identified k, alpha, beta."""
         return self.fit.actuator
 
     def plant_tf(self) -> control.TransferFunction:

@@ -479,6 +479,7 @@ class PointMeasurement:
 
     @property
     def freq_hz(self) -> float:
+        """Injection frequency, Hz."""
         return self.point.freq_hz
 
     def coherence(self, x: str = "inj", y: str = "vm") -> float:

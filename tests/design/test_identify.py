@@ -5,6 +5,8 @@ controller, the default 12X plan (31 points, 5.9 s of board time)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -45,14 +47,20 @@ def plan():
     return plan_sweep(nominal_loop(), 120.0)
 
 
-@pytest.fixture(scope="module", params=[("default", 11), ("default", 12), ("off_box", 13),
-                                        ("off_box", 14)], ids=lambda p: f"{p[0]}-seed{p[1]}")
-def identified(request, plan):
-    kind, seed = request.param
+SWEEPS = [("default", 11), ("default", 12), ("off_box", 13), ("off_box", 14)]
+
+
+@functools.cache
+def _identified(kind: str, seed: int):
     truth = TRUE if kind == "default" else OFF_BOX
     board = SyntheticBoard(actuator=truth)
-    res, _ = measure(plan, board, seed=seed)
+    res, _ = measure(plan_sweep(nominal_loop(), 120.0), board, seed=seed)
     return truth, board, res, identify(res, NOMINAL_PLANT, FMT, FACTORY)
+
+
+@pytest.fixture(scope="module", params=SWEEPS, ids=lambda p: f"{p[0]}-seed{p[1]}")
+def identified(request):
+    return _identified(*request.param)
 
 
 # -- the model ---------------------------------------------------------------------------------
@@ -87,12 +95,8 @@ def test_identified_coefficients_are_within_a_percent_of_the_truth(identified):
 
 
 @pytest.fixture(scope="module")
-def four_sweeps(plan):
-    out = []
-    for truth, seed in ((TRUE, 11), (TRUE, 12), (OFF_BOX, 13), (OFF_BOX, 14)):
-        res, _ = measure(plan, SyntheticBoard(actuator=truth), seed=seed)
-        out.append((truth, identify(res, NOMINAL_PLANT, FMT, secondary_mode=False)))
-    return out
+def four_sweeps():
+    return [(truth, ident) for truth, _, _, ident in (_identified(*k) for k in SWEEPS)]
 
 
 def _mahalanobis(fit, truth: Actuator) -> float:
@@ -108,8 +112,8 @@ def test_confidence_intervals_contain_the_truth_and_are_narrow(four_sweeps):
     or two is expected (P(more than 3) = 0.2 %). Pinned here: at least 9 of the 12 intervals
     contain the truth, every sweep's joint 99.9 % region does (d^2 < 16.27, chi^2 with 3
     degrees of freedom) and the four together are inside their 99 % region (sum < 26.2,
-    chi^2_12). Over 96 further sweeps of the default truth the 95 % intervals held k, alpha,
-    beta in 99 %, 98 % and 94 % of them (docs/sweep.md)."""
+    chi^2_12). Over 100 further sweeps of the default truth the 95 % intervals held k, alpha,
+    beta in 98 %, 99 % and 97 % of them, all three in 94 % (docs/sweep.md)."""
     inside, d2 = 0, []
     for truth, ident in four_sweeps:
         assert ident.fit.confidence == 0.95
@@ -164,7 +168,7 @@ def test_a_secondary_mode_in_the_band_is_found_and_fitted(plan):
     for n, e in _rel(ident.fit, truth).items():
         assert abs(e) < 0.01, (n, e)
     # one sweep, so the 99 % intervals (over 20 sweeps with this mode the 95 % intervals held
-    # each coefficient in 95-100 % of them)
+    # each coefficient in 95 % of them)
     ident99 = identify(res, NOMINAL_PLANT, FMT, secondary_mode=True, confidence=0.99)
     for n in ("k", "alpha", "beta"):
         assert ident99.fit.parameters[n].contains(getattr(truth, n)), n
