@@ -9,11 +9,15 @@ short:
 Plan (:func:`plan_sweep`)
     Targets log-spaced over ``[f_min_hz, f_max_hz]``. Each point's capture is ``segments``
     equal segments; every segment holds a whole number of periods of the injection (the
-    frequency is put exactly on the segment's DFT grid) and, where that is cheap, a whole
-    number of disk rotations with the injection strictly between two rotation harmonics, so
-    the tone, the DC and every harmonic are orthogonal over each segment (leakage-free). The
-    capture starts after a settling time computed from the closed-loop modes of the nominal
-    loop; modes too slow to wait for are removed as a polynomial drift.
+    frequency is put exactly on the segment's DFT grid) and a whole number of disk rotations
+    (to the nearest sample: exact when a rotation is a whole number of samples, as cheap as
+    the sample grid allows otherwise) with the injection strictly between two rotation
+    harmonics, so the tone, the DC and every harmonic are orthogonal over each segment
+    (leakage-free). The capture starts after a settling time computed from the closed-loop
+    modes of the nominal loop; modes too slow to wait for are removed as a polynomial drift.
+    Per point: settle, then ``segments`` x the shortest such segment (>= 2 rotations,
+    >= ``min_segment_s``); ``segments`` drops (to ``min_segments``) until the sweep fits its
+    board-time budget (10 s).
 
 Demodulation (:func:`demodulate`)
     A joint least-squares fit over the whole capture of a polynomial drift, the injection tone
