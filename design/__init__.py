@@ -32,6 +32,7 @@ _LAZY = {
     "riccati_cross_check": "design.synthesis",
     "synthesize": "design.synthesis",
     "LoopCheck": "design.verify",
+    "load": "design.designfile",
     "Verification": "design.verify",
     "verify": "design.verify",
 }
