@@ -186,7 +186,8 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
     fmt : BoardFormat
         The board (its identification); the emulated board by default.
     max_quantized_change : float
-        Largest relative change of ``||W S||inf`` the fixed point may cause.
+        Largest relative change of ``||W S||inf`` the fixed point may cause, on the board's
+        discrete loop with the nominal actuator and with every vertex of the box.
 
     Raises
     ------
@@ -206,17 +207,26 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
     syn = synthesize(plant, w, cfg.synthesis)
     prewarp = float(syn.crossover_hz[-1]) if syn.crossover_hz else None
     d = tustin(syn.controller, fmt.loop_rate_hz, prewarp_hz=prewarp)
-    true_like = plant.tf(driver=True)
-    ws_f, _ = weighted_sensitivity_peak(DiscreteLoop(true_like, d, fmt), w)
+    # the board's loop (ZOH, delay, driver pole) on the nominal and every vertex of the box
+    true_like = [plant.tf(driver=True)] + [plant.tf(a, driver=True) for a in plant.vertices()]
+    ws_float = [weighted_sensitivity_peak(DiscreteLoop(g, d, fmt), w)[0] for g in true_like]
+    ws_f = ws_float[0]
 
     def quantized(real: Realization) -> tuple[float, float] | None:
-        """(||W S|| quantized, spectral radius) if the loop is stable and within the limit."""
-        lq = DiscreteLoop(true_like, real.controller, fmt)
-        rho = lq.spectral_radius()
-        if rho >= 1.0:
-            return None
-        ws_q, _ = weighted_sensitivity_peak(lq, w)
-        return (ws_q, rho) if abs(ws_q / ws_f - 1) <= max_quantized_change else None
+        """(nominal ||W S|| quantized, largest spectral radius) if every loop of the box is
+        stable and within the limit of the float controller on the same plant."""
+        rho_max, ws_nominal = 0.0, math.nan
+        for g, ws_fl in zip(true_like, ws_float, strict=True):
+            lq = DiscreteLoop(g, real.controller, fmt)
+            rho = lq.spectral_radius()
+            if rho >= 1.0:
+                return None
+            ws_q, _ = weighted_sensitivity_peak(lq, w)
+            if abs(ws_q / ws_fl - 1) > max_quantized_change:
+                return None
+            rho_max = max(rho_max, rho)
+            ws_nominal = ws_q if math.isnan(ws_nominal) else ws_nominal
+        return ws_nominal, rho_max
 
     real, arith, (ws_q, rho) = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s,
                                                max_arith, quantized)
