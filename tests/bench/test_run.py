@@ -61,6 +61,7 @@ def test_seek_within_the_design_limit_and_the_tolerance(default_run):
     assert seek["pass"] is True
     assert seek["max_error_mm_s"] <= 1 / 3
     assert seek["residual_mm_s"] <= 1.0
+    assert seek["tracking_error_mm_s"] <= 1.0  # the paper's Fig. 11: within the tolerance
     assert seek["tracks"] == 200
     assert seek["distance_um"] == pytest.approx(200 * 0.74, rel=1e-3)
 
@@ -107,6 +108,7 @@ def test_harsh_disk_passes_with_a_higher_gain_loop_where_the_paper_controller_do
     assert run_cli("run", "--fast", "--scenario", HARSH, "--out", out) == 0
     s = read_summary(out / "summary.json")
     assert s["seek"]["max_error_mm_s"] <= 1 / 3 and s["seek"]["residual_mm_s"] <= 1.0
+    assert s["seek"]["tracking_error_mm_s"] <= 1.0
     est = s["disturbance"]["7200"]["harmonics"][0]["amplitude_mm_s"]
     assert est == pytest.approx(7.54, rel=0.1)
     events = json.loads((out / "events.json").read_text())
