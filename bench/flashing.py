@@ -49,8 +49,8 @@ from bench.board_client import read_identity
 from bench.errors import CheckFailed, LinkError, UsageError
 from bench.interlocks import run_interlocks
 from boardspec import BoardIdentity
-from protocol import XcpError, image
-from protocol.constants import CalPageMode, ChecksumType, Resource
+from protocol import XcpArgumentError, XcpError, checksum, image
+from protocol.constants import CalPageMode, Resource
 from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
 
 log = logging.getLogger(__name__)
@@ -839,18 +839,22 @@ def _program_bank(run: _Run, bank: int, data: bytes) -> None:
 
 def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
     seg = run.master.memory_map.segment(_SEGMENT[bank])
-    host = zlib.crc32(data)
     with run.step("verify"):
         kind, board = run.master.build_checksum(seg.address, len(data))
         back = run.master.upload(seg.address, len(data))   # verified: a faulty link must
         # not make a good bank read back "differently"
-    if kind != ChecksumType.XCP_CRC_32 or board != host:
-        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board checksum 0x{board:08X} "
-                                   f"(type 0x{kind:02X}), host CRC-32 0x{host:08X}")
+    try:
+        host = checksum.compute(kind, data)
+    except XcpArgumentError as exc:   # a user-defined type, or a word sum of a ragged block
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: {exc}") from None
+    name = checksum.checksum_name(kind)
+    if board != host:
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board {name} 0x{board:08X}, "
+                                   f"host 0x{host:08X}")
     if back != data or image.validate(back) is not None:
         raise FlashError("verify", f"bank {BANK_LETTER[bank]} reads back differently")
-    run.event("verify", f"bank {BANK_LETTER[bank]}: board BUILD_CHECKSUM = host CRC-32 = "
-                        f"0x{host:08X}", bank=bank, crc32=host)
+    run.event("verify", f"bank {BANK_LETTER[bank]}: board BUILD_CHECKSUM = host {name} = "
+                        f"0x{host:08X}", bank=bank, crc32=zlib.crc32(data))
 
 
 def rollback(master: Any, *, on_event: EventHook | None = None,

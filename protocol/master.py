@@ -19,8 +19,9 @@ Not repeated: GET_SEED/UNLOCK (a new seed restarts the exchange), the PGM comman
 (PROGRAM_START, PROGRAM_CLEAR, PROGRAM, PROGRAM_RESET: rerun the sequence from
 PROGRAM_START), USER_CMD and DISCONNECT.
 
-Bulk transfers are verified end to end: the master builds CRC-32 (zlib) of what it sent or
-received and compares it with the slave's BUILD_CHECKSUM (XCP_CRC_32); a mismatch repeats a
+Bulk transfers are verified end to end: the master builds the checksum the slave builds
+(:mod:`protocol.checksum`, any of XCP's types) of what it sent or received and compares it
+with the slave's BUILD_CHECKSUM; a mismatch repeats a
 RAM transfer once and otherwise raises :class:`~protocol.errors.XcpVerifyError`.
 """
 
@@ -28,11 +29,12 @@ from __future__ import annotations
 
 import logging
 import time
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from protocol import checksum
+from protocol.checksum import checksum_name
 from protocol.constants import (
     PID_ERROR,
     CalPageMode,
@@ -189,6 +191,9 @@ class Master:
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
+        #: the slave's BUILD_CHECKSUM type: given (an A2L's CHECKSUM) or learned from its
+        #: first answer; None until then
+        self.checksum_type: ChecksumType | None = None
         self.stats = {
             "timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0, "stray": 0
         }
@@ -660,9 +665,18 @@ class Master:
         return self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
+        """Check ``data`` at ``address`` against the slave's BUILD_CHECKSUM, computed here with
+        the type the slave answers (:mod:`protocol.checksum`; any of XCP's but
+        XCP_USER_DEFINED). A word sum checks whole words only: the bytes after the last whole
+        word are read back once more and compared instead (also while the type is not known
+        yet, as if it summed 4-byte words)."""
+        known = self.checksum_type
+        unit = checksum.element_size(known) if known is not None else 4
+        whole = len(data) - len(data) % unit
         start = 0
-        while start < len(data):
-            length = min(self.checksum_block, len(data) - start)
+        while start < whole:
+            length = min(self.checksum_block, whole - start)
+            length -= length % unit
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
             try:
                 kind, value = self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
@@ -670,20 +684,34 @@ class Master:
                 op = Operation(Command.BUILD_CHECKSUM, Scope.CHECKSUM, length=length)
                 if self.policy.decide(op, exc, 0) != Action.SHRINK:
                     raise
-                self.checksum_block = max_checksum_block(exc) or length
+                self.checksum_block = max(unit, max_checksum_block(exc) or length)
                 continue
-            if kind != ChecksumType.XCP_CRC_32:
+            if kind == ChecksumType.XCP_USER_DEFINED:
                 raise XcpVerifyError(
-                    f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"
-                )
-            expected = zlib.crc32(data[start : start + length])
+                    "the slave builds XCP_USER_DEFINED checksums (its vendor's own function): "
+                    "fineseek cannot verify a transfer with them")
+            if kind != self.checksum_type:
+                if self.checksum_type is not None:
+                    log.warning("slave builds %s checksums, not %s", checksum_name(kind),
+                                checksum_name(self.checksum_type))
+                self.checksum_type = ChecksumType(kind)
+                if checksum.element_size(kind) > unit:
+                    return self._verify(address, data)   # whole words of the real size
+            expected = checksum.compute(kind, data[start : start + length])
             if value != expected:
                 self.stats["verify_failures"] += 1
                 raise XcpVerifyError(
-                    f"CRC-32 of 0x{address + start:08X}+{length}: slave 0x{value:08X}, "
-                    f"host 0x{expected:08X}"
+                    f"{checksum_name(kind)} of 0x{address + start:08X}+{length}: slave "
+                    f"0x{value:08X}, host 0x{expected:08X}"
                 )
             start += length
+        if whole < len(data):
+            tail = self.upload(address + whole, len(data) - whole, verify=False)
+            if tail != data[whole:]:
+                self.stats["verify_failures"] += 1
+                raise XcpVerifyError(
+                    f"0x{address + whole:08X}+{len(data) - whole} reads back "
+                    f"{tail.hex()}, not {data[whole:].hex()}")
 
     def verified_upload(
         self, address: int, n: int, progress: Progress | None = None

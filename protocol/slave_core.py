@@ -20,11 +20,11 @@ ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE) is the backend's business.
 from __future__ import annotations
 
 import logging
-import zlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocol import checksum
 from protocol.constants import (
     PROTOCOL_LAYER_VERSION,
     TRANSPORT_LAYER_VERSION,
@@ -188,6 +188,9 @@ class SlaveConfig:
         Resources locked at CONNECT until unlocked by seed and key (subset of CAL_PAG | PGM).
     max_checksum_block : int
         Largest BUILD_CHECKSUM block, bytes.
+    checksum_type : ChecksumType
+        What BUILD_CHECKSUM builds (:mod:`protocol.checksum`; default XCP_CRC_32). A block of a
+        word sum (XCP_ADD_22/24/44) must hold whole words, else ERR_OUT_OF_RANGE.
     driver_version : int
         XCP driver version number reported by GET_COMM_MODE_INFO.
     """
@@ -202,6 +205,7 @@ class SlaveConfig:
     protected: Resource = Resource.PGM
     max_checksum_block: int = 1 << 24
     driver_version: int = 0x10
+    checksum_type: ChecksumType = ChecksumType.XCP_CRC_32
 
     def __post_init__(self) -> None:
         if not 8 <= self.max_cto <= 255:
@@ -210,6 +214,7 @@ class SlaveConfig:
             raise XcpArgumentError(f"max_dto must be in 8..65535 bytes, got {self.max_dto}")
         if not 1 <= self.max_bs <= 255:
             raise XcpArgumentError(f"max_bs must be in 1..255 packets, got {self.max_bs}")
+        object.__setattr__(self, "checksum_type", checksum.parse_type(self.checksum_type))
         if Resource(self.protected) & ~_SUPPORTED_RESOURCES:
             raise XcpArgumentError("only CAL_PAG and PGM can be protected (DAQ/STIM not supported)")
 
@@ -610,12 +615,15 @@ class XcpSlave:
                 f"checksum block of {size} bytes (max {limit})",
                 CHECKSUM_LIMIT_ERROR.pack(code=ErrorCode.ERR_OUT_OF_RANGE, max_block=limit),
             )
-        crc = 0
+        kind = self.config.checksum_type
+        if size % checksum.element_size(kind):
+            raise _Reply(ErrorCode.ERR_OUT_OF_RANGE,
+                         f"{kind.name} needs whole {checksum.element_size(kind)}-byte words, "
+                         f"not a block of {size} bytes")
         chunk = 4096
-        for start in range(0, size, chunk):
-            crc = zlib.crc32(self._read(min(chunk, size - start)), crc)
-        return [BUILD_CHECKSUM.response.pack(checksum_type=ChecksumType.XCP_CRC_32,
-                                             checksum=crc)]
+        data = b"".join(self._read(min(chunk, size - start)) for start in range(0, size, chunk))
+        return [BUILD_CHECKSUM.response.pack(checksum_type=kind,
+                                             checksum=checksum.compute(kind, data))]
 
     def _user_cmd(self, packet: bytes) -> list[bytes]:
         args = self._args(USER_CMD, packet)

@@ -96,7 +96,7 @@ def test_verified_upload_detects_a_board_that_lies_about_memory(board):
             return bytes(data)
 
         board.read = flaky
-        with pytest.raises(XcpVerifyError, match="CRC-32"):
+        with pytest.raises(XcpVerifyError, match="XCP_CRC_32"):
             master.upload(RAM_BASE, 1000)
         assert master.stats["verify_failures"] == 2  # repeated once, then reported
 
