@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from protocol.errors import DataError
+from protocol.errors import DataError, XcpArgumentError
 from protocol.memory_map import BOARD_MAP, Item, MemoryMap, Segment
 
 ASAP2_VERSION = (1, 71)
@@ -62,6 +62,16 @@ class LinkDescription:
         Master block size, packets.
     min_st_100us : int
         Separation time between master block packets, 100 us.
+    checksum_type : str
+        BUILD_CHECKSUM type of the calibration segment (standard name, e.g. ``XCP_CRC_32``).
+    max_dto_can, max_dto_sxi : int or None
+        MAX_DTO on CAN and SxI (None: = MAX_CTO).
+    can_sample_point, can_fd_sample_point : int or None
+        Sample points, % of the bit (written and read, not applied to an adapter).
+    sxi_parity, sxi_stop_bits : str
+        ``PARITY_NONE``/``PARITY_ODD``/``PARITY_EVEN``, ``ONE_STOP_BIT``/``TWO_STOP_BITS``.
+    sxi_sync_esc : tuple of 2 int or None
+        SYNC and ESC bytes of the FRAMING block (None: no SYNC/ESC framing).
     """
 
     can_id_master: int = 0x7F0
@@ -78,6 +88,75 @@ class LinkDescription:
                                                              1000, 2000)
     max_bs: int = 255
     min_st_100us: int = 0
+    checksum_type: str = "XCP_CRC_32"
+    max_dto_can: int | None = None
+    max_dto_sxi: int | None = None
+    can_sample_point: int | None = None
+    can_fd_sample_point: int | None = None
+    sxi_parity: str = "PARITY_NONE"
+    sxi_stop_bits: str = "ONE_STOP_BIT"
+    sxi_sync_esc: tuple[int, int] | None = None
+
+    def validate(self) -> None:
+        """Raise :class:`~protocol.errors.XcpArgumentError` naming the first parameter a
+        link cannot have (an identifier out of range, MAX_CTO, a bit rate, a framing name,
+        a checksum type)."""
+        from protocol.checksum import parse_type
+
+        for name in ("can_id_master", "can_id_slave"):
+            value = getattr(self, name)
+            ext = bool(value & 0x8000_0000)
+            raw = value & 0x7FFF_FFFF
+            if value < 0 or raw > (0x1FFFFFFF if ext else 0x7FF):
+                raise XcpArgumentError(
+                    f"{name} 0x{value:X} is not an {'29' if ext else '11'}-bit CAN identifier"
+                    + ("" if ext else " (bit 31 marks an extended one)"))
+        if bool(self.can_id_master & 0x8000_0000) != bool(self.can_id_slave & 0x8000_0000):
+            raise XcpArgumentError("CAN_ID_MASTER and CAN_ID_SLAVE must both be 11-bit or "
+                                   "both extended")
+        for name in ("can_bitrate", "sxi_baudrate") + (
+                ("can_fd_data_bitrate",) if self.can_fd_data_bitrate is not None else ()):
+            if not getattr(self, name) > 0:
+                raise XcpArgumentError(f"{name} {getattr(self, name)} is not a positive rate")
+        top = self.can_max_dlc if self.can_fd_data_bitrate is not None else 8
+        if not 8 <= self.max_cto_can <= top:
+            raise XcpArgumentError(f"MAX_CTO {self.max_cto_can} on CAN: 8 .. {top}")
+        if not 8 <= self.max_cto_sxi <= 255:
+            raise XcpArgumentError(f"MAX_CTO {self.max_cto_sxi} on SxI: 8 .. 255")
+        self.framing()
+        parse_type(self.checksum_type)
+
+    def can_ids(self):
+        """The :class:`~protocol.can_transport.CanIds` of the identifiers (bit 31: 29-bit)."""
+        from protocol.can_transport import CanIds
+
+        ext = bool(self.can_id_master & 0x8000_0000)
+        return CanIds(self.can_id_master & 0x1FFF_FFFF, self.can_id_slave & 0x1FFF_FFFF,
+                      extended=ext)
+
+    def framing(self):
+        """The :class:`~protocol.sxi.SxiFraming` of the SxI header, checksum and FRAMING."""
+        from protocol.sxi import SxiFraming
+
+        headers = {f"HEADER_{k.upper()}": k for k in ("len_byte", "len_ctr_byte",
+                   "len_fill_byte", "len_word", "len_ctr_word", "len_fill_word")}
+        checks = {"NO_CHECKSUM": "none", "CHECKSUM_BYTE": "byte", "CHECKSUM_WORD": "word"}
+        if self.sxi_header not in headers or self.sxi_checksum not in checks:
+            raise XcpArgumentError(f"SxI framing {self.sxi_header} {self.sxi_checksum}: one "
+                                   f"of {', '.join(headers)} and {', '.join(checks)}")
+        kw: dict = {}
+        if self.sxi_sync_esc is not None:
+            kw = dict(sync_esc=True, sync=self.sxi_sync_esc[0], esc=self.sxi_sync_esc[1])
+        return SxiFraming(header=headers[self.sxi_header], checksum=checks[self.sxi_checksum],
+                          **kw)
+
+    @property
+    def serial_options(self) -> dict:
+        """pyserial's parity and stop bits."""
+        parity = {"PARITY_NONE": "N", "PARITY_ODD": "O", "PARITY_EVEN": "E"}
+        stop = {"ONE_STOP_BIT": 1, "TWO_STOP_BITS": 2}
+        return {"parity": parity.get(self.sxi_parity, "N"),
+                "stopbits": stop.get(self.sxi_stop_bits, 1)}
 
 
 #: the commands the emulated board's XCP slave implements (standard OPTIONAL_CMD names)
@@ -255,10 +334,12 @@ def _a2ml() -> str:
 """
 
 
-def _protocol_layer(link: LinkDescription, max_cto: int, indent: str) -> str:
+def _protocol_layer(link: LinkDescription, max_cto: int, indent: str,
+                    max_dto: int | None = None) -> str:
     t = " ".join(str(int(x)) for x in link.timeouts_ms)
     cmds = "\n".join(f"{indent}  OPTIONAL_CMD {c}" for c in SUPPORTED_OPTIONAL)
-    return (f"{indent}/begin PROTOCOL_LAYER 0x{XCP_VERSION:04X} {t} {max_cto} {max_cto}"
+    return (f"{indent}/begin PROTOCOL_LAYER 0x{XCP_VERSION:04X} {t} {max_cto}"
+            f" {max_dto or max_cto}"
             f" BYTE_ORDER_MSB_LAST ADDRESS_GRANULARITY_BYTE\n{cmds}\n"
             f"{indent}  COMMUNICATION_MODE_SUPPORTED BLOCK SLAVE MASTER {link.max_bs}"
             f" {link.min_st_100us}\n{indent}/end PROTOCOL_LAYER\n")
@@ -272,11 +353,13 @@ def _module_if_data(mmap: MemoryMap, link: LinkDescription) -> str:
     cal_segments = sum(1 for s in mmap.segments if s.cal_segment is not None)
     can_fd = ""
     if link.can_fd_data_bitrate is not None:
+        sp = (f" SAMPLE_POINT {link.can_fd_sample_point}" if link.can_fd_sample_point
+              else "")
         can_fd = (f"        /begin CAN_FD MAX_DLC {link.can_max_dlc}"
-                  f" CAN_FD_DATA_TRANSFER_BAUDRATE {link.can_fd_data_bitrate} /end CAN_FD\n")
+                  f" CAN_FD_DATA_TRANSFER_BAUDRATE {link.can_fd_data_bitrate}{sp} /end CAN_FD\n")
     return (
         "    /begin IF_DATA XCP\n"
-        + _protocol_layer(link, link.max_cto_can, "      ")
+        + _protocol_layer(link, link.max_cto_can, "      ", link.max_dto_can)
         + f"      /begin PAG {cal_segments} /end PAG\n"
         + f"      /begin PGM PGM_MODE_ABSOLUTE {len(flash)} {link.max_cto_can}\n{sectors}"
         + f"        COMMUNICATION_MODE_SUPPORTED BLOCK SLAVE MASTER {link.max_bs}"
@@ -284,17 +367,21 @@ def _module_if_data(mmap: MemoryMap, link: LinkDescription) -> str:
         + f"      /begin XCP_ON_CAN 0x{XCP_VERSION:04X}\n"
           f"        CAN_ID_MASTER 0x{link.can_id_master:X}\n"
           f"        CAN_ID_SLAVE 0x{link.can_id_slave:X}\n"
-          f"        BAUDRATE {link.can_bitrate}\n{can_fd}"
-          "      /end XCP_ON_CAN\n"
+          f"        BAUDRATE {link.can_bitrate}\n"
+          + (f"        SAMPLE_POINT {link.can_sample_point}\n" if link.can_sample_point else "")
+          + can_fd
+          + "      /end XCP_ON_CAN\n"
         + f"      /begin XCP_ON_SxI 0x{XCP_VERSION:04X} {link.sxi_baudrate}"
-          f" ASYNCH_FULL_DUPLEX_MODE PARITY_NONE ONE_STOP_BIT"
-          f" {link.sxi_header} {link.sxi_checksum}\n"
-        + _protocol_layer(link, link.max_cto_sxi, "        ")
+          f" ASYNCH_FULL_DUPLEX_MODE {link.sxi_parity} {link.sxi_stop_bits}"
+          + (f" /begin FRAMING 0x{link.sxi_sync_esc[0]:02X} 0x{link.sxi_sync_esc[1]:02X}"
+             " /end FRAMING" if link.sxi_sync_esc else "")
+          + f" {link.sxi_header} {link.sxi_checksum}\n"
+        + _protocol_layer(link, link.max_cto_sxi, "        ", link.max_dto_sxi)
         + "      /end XCP_ON_SxI\n"
-        "    /end IF_DATA\n")
+        + "    /end IF_DATA\n")
 
 
-def _memory_segment(seg: Segment) -> str:
+def _memory_segment(seg: Segment, checksum_type: str = "XCP_CRC_32") -> str:
     prg = "VARIABLES" if (seg.kind == "RAM" and seg.access == "R") else "DATA"
     mem = {"ROM": "ROM", "RAM": "RAM", "FLASH": "FLASH"}[seg.kind]
     head = (f"      /begin MEMORY_SEGMENT {seg.name} {_q(seg.description)} {prg} {mem} INTERN"
@@ -304,7 +391,8 @@ def _memory_segment(seg: Segment) -> str:
     return (head
             + "        /begin IF_DATA XCP\n"
             + f"          /begin SEGMENT {seg.cal_segment} 2 0 0 0\n"
-            + "            /begin CHECKSUM XCP_CRC_32 MAX_BLOCK_SIZE 0x1000000 /end CHECKSUM\n"
+            + f"            /begin CHECKSUM {checksum_type} MAX_BLOCK_SIZE 0x1000000"
+              " /end CHECKSUM\n"
             + "            DEFAULT_PAGE_NUMBER 0\n"
             + "            /begin PAGE 0 ECU_ACCESS_DONT_CARE XCP_READ_ACCESS_DONT_CARE"
               " XCP_WRITE_ACCESS_DONT_CARE /end PAGE\n"
@@ -332,7 +420,13 @@ def _matrix_dim(count: int, first: int | None = None) -> str:
 
 
 def _conversion(item: Item) -> str:
-    return f"CM_{item.name}" if item.values else _unit_method(item.unit)
+    if item.values or item.conversion is not None:
+        return f"CM_{item.name}"
+    return _unit_method(item.unit)
+
+
+def _byte_order(item: Item) -> list[str]:
+    return ["      BYTE_ORDER MSB_FIRST"] if np.dtype(item.dtype).byteorder == ">" else []
 
 
 def _characteristic(item: Item) -> str:
@@ -348,6 +442,7 @@ def _characteristic(item: Item) -> str:
         if item.count > 1:
             first = 5 if item.name == "cal_coefficients" else None
             lines.append(f"      MATRIX_DIM {_matrix_dim(item.count, first)}")
+    lines += _byte_order(item)
     if not item.writable:
         lines.append("      READ_ONLY")
     if item.unit and not item.is_string:
@@ -361,7 +456,7 @@ def _measurement(item: Item) -> str:
     conv = "NO_COMPU_METHOD" if item.is_string else _conversion(item)
     lines = [f"    /begin MEASUREMENT {item.name} {_q(item.description)}",
              f"      {_a2l_type(item)} {conv} 0 0 {_num(lo)} {_num(hi)}",
-             f"      ECU_ADDRESS 0x{item.address:X}"]
+             f"      ECU_ADDRESS 0x{item.address:X}", *_byte_order(item)]
     n = item.size if item.is_string else item.count
     if n > 1:
         lines.append(f"      MATRIX_DIM {_matrix_dim(n)}")
@@ -373,6 +468,16 @@ def _measurement(item: Item) -> str:
 
 def _compu(mmap: MemoryMap) -> str:
     out = []
+    for it in mmap:
+        conv = it.conversion
+        if conv is None or it.values:
+            continue
+        (b, c), (e, f) = conv.num, conv.den
+        what = _q(f"{it.name}: raw to {it.unit or 'value'}")
+        out.append(f"    /begin COMPU_METHOD CM_{it.name} {what}"
+                   f" RAT_FUNC \"%12.9\" {_q(it.unit)}\n"
+                   f"      COEFFS 0 {_num(b)} {_num(c)} 0 {_num(e)} {_num(f)}\n"
+                   "    /end COMPU_METHOD\n")
     for unit in sorted({it.unit for it in mmap if not it.values and not it.is_string}):
         what = _q("identity, " + (unit or "raw"))
         out.append(f"    /begin COMPU_METHOD {_unit_method(unit)} {what} IDENTICAL \"%12.9\""
@@ -412,6 +517,7 @@ def write_a2l(mmap: MemoryMap = BOARD_MAP, link: LinkDescription | None = None,
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.]*", name):
             raise A2lError(f"{name!r} is not an A2L identifier")
     record_layouts = sorted({_a2l_type(it) for it in mmap} | {"UBYTE"})
+
     parts = [
         f"ASAP2_VERSION {ASAP2_VERSION[0]} {ASAP2_VERSION[1]}\n",
         f"/begin PROJECT {project} {_q('fine seek bench board')}\n",
@@ -421,7 +527,7 @@ def write_a2l(mmap: MemoryMap = BOARD_MAP, link: LinkDescription | None = None,
         _a2ml(),
         f"    /begin MOD_PAR {_q('memory map layout ' + str(mmap.version))}\n",
         f"      VERSION {_q(str(mmap.version))}\n",
-        *(_memory_segment(s) for s in mmap.segments),
+        *(_memory_segment(s, link.checksum_type) for s in mmap.segments),
         "    /end MOD_PAR\n",
         f"    /begin MOD_COMMON {_q('Intel byte order, natural alignment')}\n"
         "      BYTE_ORDER MSB_LAST\n      ALIGNMENT_BYTE 1\n      ALIGNMENT_WORD 2\n"

@@ -136,6 +136,51 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class Conversion:
+    """A linear or rational conversion between the raw number an item holds (``i``) and its
+    physical value (``p``): ``i = (num[0] p + num[1]) / (den[0] p + den[1])``, the A2L's
+    RAT_FUNC without the squared terms (``a = d = 0``); LINEAR ``p = a i + b`` is
+    ``num = (1, -b)``, ``den = (0, a)``.
+
+    Attributes
+    ----------
+    num, den : tuple of 2 float
+        The coefficients (A2L RAT_FUNC b, c and e, f).
+    name : str
+        Where it came from (the A2L COMPU_METHOD), for messages.
+    """
+
+    num: tuple[float, float]
+    den: tuple[float, float]
+    name: str = ""
+
+    @classmethod
+    def linear(cls, a: float, b: float, name: str = "") -> Conversion:
+        """``p = a i + b`` (A2L LINEAR, COEFFS_LINEAR a b)."""
+        if a == 0:
+            raise MemoryMapError(f"conversion {name}: LINEAR with a = 0 cannot be inverted")
+        return cls((1.0, -float(b)), (0.0, float(a)), name)
+
+    @property
+    def identity(self) -> bool:
+        return self.num == (1.0, 0.0) and self.den == (0.0, 1.0)
+
+    def to_physical(self, raw: np.ndarray) -> np.ndarray:
+        """Physical values of raw numbers ``raw``."""
+        (b, c), (e, f) = self.num, self.den
+        i = np.asarray(raw, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (c - f * i) / (e * i - b)
+
+    def to_raw(self, physical: np.ndarray) -> np.ndarray:
+        """Raw numbers (not rounded) of physical values."""
+        (b, c), (e, f) = self.num, self.den
+        p = np.asarray(physical, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (b * p + c) / (e * p + f)
+
+
+@dataclass(frozen=True)
 class Item:
     """One named value (or array) in the map.
 
@@ -164,6 +209,11 @@ class Item:
         (empty otherwise).
     bitfield : bool
         True when ``values`` names bits (any combination is valid) rather than values.
+    conversion : Conversion or None
+        How the raw number becomes the physical value (None: they are the same). With one,
+        a value written is rounded to the nearest raw integer of an integer dtype. The
+        dtype may be big endian (``'>u2'``) for a board that keeps an item in Motorola
+        byte order.
     """
 
     name: str
@@ -178,6 +228,7 @@ class Item:
     description: str
     values: dict[int, str] = field(default_factory=dict)
     bitfield: bool = False
+    conversion: Conversion | None = None
 
     @property
     def size(self) -> int:
@@ -228,6 +279,17 @@ class Item:
         if values.size != self.count:
             raise MemoryMapError(f"{self.name}: expected {self.count} value(s), got {values.size}")
         self.check(value)
+        if self.conversion is not None:
+            raw = self.conversion.to_raw(values)
+            if np.dtype(self.dtype).kind in "iu":
+                raw = np.round(raw)
+                info = np.iinfo(np.dtype(self.dtype))
+                if not np.all(np.isfinite(raw)) or np.any(raw < info.min) or \
+                        np.any(raw > info.max):
+                    raise MemoryMapError(f"{self.name}: {value!r} does not fit {self.dtype} "
+                                         f"through {self.conversion.name or 'its conversion'}")
+                return raw.astype(np.int64).astype(self.dtype).tobytes()
+            return raw.astype(self.dtype).tobytes()
         if np.dtype(self.dtype).kind in "iu":
             exact = np.asarray(value).reshape(-1)
             if exact.dtype.kind not in "iub":  # integral floats: 7200.0 is 7200
@@ -243,6 +305,10 @@ class Item:
         if self.is_string:
             return bytes(data).rstrip(b"\x00").decode("ascii", errors="replace")
         arr = np.frombuffer(bytes(data), dtype=self.dtype)
+        if self.conversion is not None:
+            arr = self.conversion.to_physical(arr)
+        elif arr.dtype.byteorder == ">":
+            arr = arr.astype(arr.dtype.newbyteorder("="))
         return arr[0].item() if self.count == 1 else arr.copy()
 
     def check(self, values: object) -> None:
@@ -256,6 +322,8 @@ class Item:
         if not np.all(np.isfinite(v)):
             raise MemoryMapError(f"{self.name}: value is not finite")
         kind = np.dtype(self.dtype).kind
+        if self.conversion is not None:
+            kind = "f"          # physical values: the raw integer is rounded
         if kind in "iu" and np.any(v != np.round(v)):
             bad = v[v != np.round(v)][0]
             raise MemoryMapError(f"{self.name}: {bad:g} is not an integer ({self.dtype} holds "
