@@ -98,7 +98,8 @@ class BoardCapture:
     board_time_s : float
         Board time of the first sample.
     crc32 : int
-        CRC-32 of the uploaded buffer (verified against the board's BUILD_CHECKSUM).
+        CRC-32 of the uploaded buffer (for the recording; the upload itself is verified with
+        the board's BUILD_CHECKSUM).
     """
 
     codes: dict[str, np.ndarray]
@@ -168,16 +169,21 @@ class BoardClient:
         self.capture_timeout_s = capture_timeout_s
         self._identity: BoardIdentity | None = None
 
+    @property
+    def memory_map(self):
+        """The connected board's memory map (the master's; the emulated board's when the
+        master was given none)."""
+        from protocol.memory_map import BOARD_MAP
+
+        return self.master.memory_map if self.master.memory_map is not None else BOARD_MAP
+
     # -- reading -----------------------------------------------------------------------------
     def read_volatile(self, name: str) -> Any:
         """Read a status item that the board may change at any moment (a capture's status,
         counters): two unverified reads that agree. A checksum over a value that changes
         between the upload and BUILD_CHECKSUM cannot verify it; two identical reads in a row
         can, against a corrupted frame, while a real change only costs another pair."""
-        from protocol.memory_map import BOARD_MAP
-
-        item = self.master.memory_map.item(name) if self.master.memory_map else \
-            BOARD_MAP.item(name)
+        item = self.memory_map.item(name)
         for _ in range(8):
             a = self.master.upload(item.address, item.size, verify=False)
             b = self.master.upload(item.address, item.size, verify=False)
@@ -207,9 +213,9 @@ class BoardClient:
 
     def selected_bank(self) -> str | None:
         """The bank the boot record selects (``BANK_A``/``BANK_B``), None if it is erased."""
-        from protocol.memory_map import BOARD_MAP, BOOT_RECORD_SIZE, parse_boot_record
+        from protocol.memory_map import BOOT_RECORD_SIZE, parse_boot_record
 
-        seg = BOARD_MAP.segment("BOOT")
+        seg = self.memory_map.segment("BOOT")
         rec = parse_boot_record(self.master.upload(seg.address, BOOT_RECORD_SIZE))
         return None if rec is None else ("BANK_A" if rec[0] == 1 else "BANK_B")
 
@@ -218,11 +224,10 @@ class BoardClient:
         """Upload the coefficient image on calibration page ``page`` (default: the page the
         loop runs), verified with BUILD_CHECKSUM."""
         from protocol import CalPageMode, image
-        from protocol.memory_map import BOARD_MAP
 
         m = self.master
         fmt = self.identify().format
-        seg = BOARD_MAP.segment("CAL")
+        seg = self.memory_map.segment("CAL")
         if page is None:
             page = m.get_cal_page(CalPageMode.ECU, seg.cal_segment)
         xcp_page = m.get_cal_page(CalPageMode.XCP, seg.cal_segment)
@@ -237,10 +242,10 @@ class BoardClient:
         """Read the controller the loop runs back from the board and decode it (never
         assumed): the ECU page's image, checked against the board's ``controller_crc``."""
         from protocol import CalPageMode, image
-        from protocol.memory_map import BOARD_MAP, ControllerSource
+        from protocol.memory_map import ControllerSource
 
         ident = self.identify()
-        seg = BOARD_MAP.segment("CAL")
+        seg = self.memory_map.segment("CAL")
         page = self.master.get_cal_page(CalPageMode.ECU, seg.cal_segment)
         data = self.read_image(page)
         try:
@@ -265,10 +270,9 @@ class BoardClient:
         loads it at the next capture start.
         """
         from protocol import CalPageMode
-        from protocol.memory_map import BOARD_MAP
 
         m = self.master
-        seg = BOARD_MAP.segment("CAL")
+        seg = self.memory_map.segment("CAL")
         if m.get_cal_page(CalPageMode.XCP, seg.cal_segment) != 0:
             m.set_cal_page(CalPageMode.XCP, seg.cal_segment, 0)
         m.verified_download(seg.address, data, progress=progress)
@@ -278,9 +282,8 @@ class BoardClient:
     def restore_reference_page(self) -> None:
         """Copy the booted reference image back onto the working page (undo a RAM trial)."""
         from protocol import CalPageMode
-        from protocol.memory_map import BOARD_MAP
 
-        s = BOARD_MAP.segment("CAL").cal_segment
+        s = self.memory_map.segment("CAL").cal_segment
         self.master.copy_cal_page(s, 1, s, 0)
         self.master.set_cal_page(CalPageMode.ECU, s, 0)
 
@@ -395,14 +398,12 @@ class BoardClient:
             raise LinkError(f"board recorded {valid} samples, {samples} were asked for")
         rate = float(m.read("capture_rate"))
         t0 = float(m.read("capture_time"))
-        from protocol.memory_map import BOARD_MAP
-
-        buf = BOARD_MAP.item("capture_buffer")
+        buf = self.memory_map.item("capture_buffer")
         nbytes = 2 * samples * len(channels)
         raw = m.verified_upload(buf.address, nbytes, progress=progress)
         import numpy as np
 
-        words = np.frombuffer(raw, dtype="<i2")
+        words = np.frombuffer(raw, dtype=buf.dtype).astype(np.int16)
         order = [c for c in CHANNELS if c in channels]
         codes = {c: words[i * samples:(i + 1) * samples].copy() for i, c in enumerate(order)}
         lsb = {c: ident.uf_lsb_v if c == "uf" else ident.vm_lsb_m_s for c in order}

@@ -12,7 +12,9 @@ run in-process on python-can's virtual bus, and what the bench starts as its emb
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from emulator.firmware import Firmware
 from emulator.scenario import Scenario
@@ -23,6 +25,9 @@ from protocol.slave_core import SlaveConfig, XcpSlave
 from protocol.sxi import SerialTransport, SxiFraming
 from protocol.transport import SlaveServer
 from protocol.wire_time import WireTimeModel
+
+if TYPE_CHECKING:
+    from protocol.a2l_import import BoardA2l
 
 log = logging.getLogger(__name__)
 
@@ -85,11 +90,19 @@ class Board:
         self.stop()
 
 
-def slave_config(kind: str) -> SlaveConfig:
-    """The board's XCP communication properties on transport ``kind``."""
-    cto = MAX_CTO[kind]
-    return SlaveConfig(max_cto=cto, max_dto=cto, slave_block_mode=True, master_block_mode=True,
-                       max_bs=255, min_st_100us=0)
+def slave_config(kind: str, a2l: BoardA2l | None = None) -> SlaveConfig:
+    """The board's XCP communication properties on transport ``kind``: the defaults, or what
+    the A2L file ``a2l`` describes (MAX_CTO, MAX_DTO, MAX_BS, MIN_ST, the checksum type)."""
+    if a2l is None:
+        cto = MAX_CTO[kind]
+        return SlaveConfig(max_cto=cto, max_dto=cto, slave_block_mode=True,
+                           master_block_mode=True, max_bs=255, min_st_100us=0)
+    ln = a2l.link
+    cto = ln.max_cto_sxi if kind == "sxi" else ln.max_cto_can
+    dto = (ln.max_dto_sxi if kind == "sxi" else ln.max_dto_can) or cto
+    return SlaveConfig(max_cto=cto, max_dto=dto, slave_block_mode=True, master_block_mode=True,
+                       max_bs=ln.max_bs, min_st_100us=ln.min_st_100us,
+                       checksum_type=a2l.checksum_type)
 
 
 def link_description(link: BoardLink, ids: CanIds | None = None) -> LinkDescription:
@@ -110,15 +123,22 @@ def link_description(link: BoardLink, ids: CanIds | None = None) -> LinkDescript
 
 
 def _firmware(scenario: Scenario | None, realtime: bool, link: BoardLink,
-              ids: CanIds | None = None) -> Firmware:
-    text = write_a2l(BOARD_MAP, link_description(link, ids))
-    return Firmware(scenario, realtime=realtime, a2l_text=text)
+              ids: CanIds | None = None, a2l: BoardA2l | None = None,
+              key_function: Callable[[int, bytes], bytes] | None = None) -> Firmware:
+    if a2l is None:
+        mmap, text = BOARD_MAP, write_a2l(BOARD_MAP, link_description(link, ids))
+    else:   # what GET_ID type 4 uploads: the layout and link the board was given
+        mmap, text = a2l.memory_map, write_a2l(a2l.memory_map, a2l.link)
+    kw = {"key_function": key_function} if key_function is not None else {}
+    return Firmware(scenario, realtime=realtime, a2l_text=text, memory_map=mmap, **kw)
 
 
 def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
                     ids: CanIds | None = None, realtime: bool = False,
                     bitrate: float = 1_000_000.0, data_bitrate: float | None = None,
-                    pad_byte: int = 0x55, endpoint: str | None = None) -> Board:
+                    pad_byte: int = 0x55, endpoint: str | None = None,
+                    a2l: BoardA2l | None = None,
+                    key_function: Callable[[int, bytes], bytes] | None = None) -> Board:
     """Serve a new emulated board on a python-can ``bus`` (any interface) in a thread.
 
     Parameters
@@ -139,6 +159,11 @@ def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
         Pad byte of classic CAN frames.
     endpoint : str, optional
         Description of where the board is, for logs and ``fineseek emulate``.
+    a2l : protocol.a2l_import.BoardA2l, optional
+        Serve the layout, identifiers (when ``ids`` is None), MAX_CTO and checksum type an
+        A2L file describes (a foreign board).
+    key_function : callable, optional
+        ``(resource, seed) -> key`` the board checks keys with (default: the lab's).
 
     Returns
     -------
@@ -146,10 +171,12 @@ def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
         Already serving.
     """
     kind = "canfd" if fd else "can"
+    if a2l is not None and ids is None:
+        ids = a2l.link.can_ids()
     link = BoardLink(kind, endpoint or f"can:{getattr(bus, 'channel_info', bus)}", bitrate,
                      data_bitrate if fd else None)
-    firmware = _firmware(scenario, realtime, link, ids)
-    slave = XcpSlave(firmware, slave_config(kind))
+    firmware = _firmware(scenario, realtime, link, ids, a2l, key_function)
+    slave = XcpSlave(firmware, slave_config(kind, a2l))
     wire = (WireTimeModel(kind=kind, bitrate=bitrate, data_bitrate=data_bitrate if fd else None,
                           extended_id=bool(ids and ids.extended)) if realtime else None)
     transport = CanTransport(bus, ids, role="slave", fd=fd, pad_byte=pad_byte, wire=wire)
@@ -160,7 +187,9 @@ def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
 
 def serve_serial_board(port, *, scenario: Scenario | None = None,
                        framing: SxiFraming | None = None, baudrate: int = 921_600,
-                       realtime: bool = False, endpoint: str | None = None) -> Board:
+                       realtime: bool = False, endpoint: str | None = None,
+                       a2l: BoardA2l | None = None,
+                       key_function: Callable[[int, bytes], bytes] | None = None) -> Board:
     """Serve a new emulated board on a serial port (pyserial object or URL) in a thread.
 
     Parameters
@@ -177,16 +206,23 @@ def serve_serial_board(port, *, scenario: Scenario | None = None,
         Spend wire time and pace physics to wall time.
     endpoint : str, optional
         Description of where the board is.
+    a2l : protocol.a2l_import.BoardA2l, optional
+        Serve the layout, framing (when ``framing`` is None), MAX_CTO and checksum type an
+        A2L file describes (a foreign board).
+    key_function : callable, optional
+        ``(resource, seed) -> key`` the board checks keys with (default: the lab's).
 
     Returns
     -------
     Board
         Already serving.
     """
+    if a2l is not None and framing is None:
+        framing = a2l.link.framing()
     link = BoardLink("sxi", endpoint or f"serial:{port if isinstance(port, str) else port.name}",
                      baudrate)
-    firmware = _firmware(scenario, realtime, link)
-    slave = XcpSlave(firmware, slave_config("sxi"))
+    firmware = _firmware(scenario, realtime, link, a2l=a2l, key_function=key_function)
+    slave = XcpSlave(firmware, slave_config("sxi", a2l))
     wire = WireTimeModel(kind="sxi", bitrate=baudrate) if realtime else None
     transport = SerialTransport(port, framing, baudrate=baudrate, wire=wire)
     server = SlaveServer(transport, slave, name="board-sxi").start()

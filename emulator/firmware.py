@@ -112,15 +112,23 @@ class Firmware(SlaveBackend):
         (HMAC-SHA256 with the lab secret, 8 bytes), which the Master also uses by default.
     a2l_text : str, optional
         What GET_ID type 4 (ASAM-MC2 upload) returns; default: nothing (the type is refused).
+    memory_map : MemoryMap, optional
+        The layout to serve (default :data:`~protocol.memory_map.BOARD_MAP`; another one, e.g.
+        read from an A2L file, must hold the same items and segments, the capture buffer as
+        ``CAPTURE_WORDS`` int16 words).
     """
 
     def __init__(self, scenario: Scenario | None = None, *, realtime: bool = False,
                  clock: Callable[[], float] = time.monotonic,
                  key_policy: KeyPolicy | None = None,
                  key_function: Callable[[int, bytes], bytes] = default_key_function,
-                 a2l_text: str | None = None) -> None:
+                 a2l_text: str | None = None, memory_map: MemoryMap | None = None) -> None:
         self.scenario = scenario or Scenario.default()
-        self.map: MemoryMap = BOARD_MAP
+        self.map: MemoryMap = memory_map or BOARD_MAP
+        if self.map.item("capture_buffer").count != CAPTURE_WORDS:
+            raise EmulatorError(f"the emulated board serves a capture buffer of {CAPTURE_WORDS} "
+                                "int16 words only")
+        self.cal_segment = int(self.map.segment("CAL").cal_segment or 0)
         self.realtime = realtime
         self._clock = clock
         self._key_policy = key_policy or KeyPolicy()
@@ -545,19 +553,19 @@ class Firmware(SlaveBackend):
     # ------------------------------------------------------------------------------------
     # SlaveBackend: calibration pages
 
-    @staticmethod
-    def _check_page(segment: int, page: int) -> None:
-        if segment != 0:
+    def _check_page(self, segment: int, page: int) -> None:
+        if segment != self.cal_segment:
             raise _slave_error(f"no calibration segment {segment}", ErrorCode.ERR_SEGMENT_NOT_VALID)
         if page not in (0, 1):
-            raise _slave_error(f"segment 0 has no page {page}", ErrorCode.ERR_PAGE_NOT_VALID)
+            raise _slave_error(f"segment {segment} has no page {page}",
+                               ErrorCode.ERR_PAGE_NOT_VALID)
 
     def set_cal_page(self, mode: CalPageMode, segment: int, page: int) -> None:
         mode = CalPageMode(int(mode))
         if not mode & (CalPageMode.ECU | CalPageMode.XCP):
             raise _slave_error(f"SET_CAL_PAGE mode 0x{int(mode):02X}", ErrorCode.ERR_MODE_NOT_VALID)
         if mode & CalPageMode.ALL:
-            segment = 0
+            segment = self.cal_segment
         self._check_page(segment, page)
         with self._lock:
             self._require_idle("SET_CAL_PAGE")
