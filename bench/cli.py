@@ -11,7 +11,7 @@ import importlib
 import logging
 import sys
 
-from bench.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_for
+from bench.errors import EXIT_INTERRUPTED, EXIT_USAGE, UsageError, exit_code_for
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
 COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "seek",
@@ -20,15 +20,25 @@ COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "
 log = logging.getLogger("fineseek")
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one line for bad arguments: :meth:`error` raises
+    :class:`~bench.errors.UsageError` (exit 2) instead of printing the usage block."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        command = self.prog.split()[-1]
+        raise UsageError(f"{command}: {message} (see fineseek {command} --help)"
+                         if command != "fineseek" else f"{message} (see fineseek --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="fineseek",
         description="Bench driver for the fine seek (velocity) loop of an optical disk drive.",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress (INFO)")
     parser.add_argument("--json", action="store_true", help="machine-readable output on stdout")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     for name in COMMANDS:
         importlib.import_module(f"bench.commands.{name}").register(sub)
     # the global options also work after the subcommand (fineseek run --json); SUPPRESS keeps
@@ -52,7 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     instead. An exception the table does not know is a bug and keeps its traceback.
     """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as exc:
+        print(f"fineseek: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
     level = logging.DEBUG if args.debug else logging.INFO if args.verbose else logging.WARNING
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     if not getattr(args, "func", None):

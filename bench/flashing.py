@@ -653,7 +653,7 @@ class _Executor:
         master = self.run.master
         cal = master.memory_map.segment("CAL")
         with self.run.step("ram-trial"):
-            master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, 0, 0)
+            master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, cal.cal_segment or 0, 0)
             master.verified_download(cal.address, self.data)
         self.run.event("ram-trial", f"image downloaded to the working page "
                        f"(0x{cal.address:08X}) and verified", address=cal.address,
@@ -666,7 +666,8 @@ class _Executor:
         if verdict.passed:
             return
         with self.run.step("ram-restore"):
-            self.run.master.copy_cal_page(0, 1, 0, 0)
+            seg = self.run.master.memory_map.segment("CAL").cal_segment or 0
+            self.run.master.copy_cal_page(seg, 1, seg, 0)
         self.run.event("ram-restore", "working page restored from the flash reference")
         raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
 

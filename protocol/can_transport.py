@@ -1,8 +1,8 @@
 """XCP on CAN: one XCP packet per CAN (FD) frame, on any python-can Bus.
 
 The caller makes the Bus (``can.Bus(interface=..., channel=..., fd=...)``, a config file or
-the environment) and owns it; the transport installs a receive filter for its identifier
-(replacing the bus's filters: give XCP its own Bus object) and never shuts the bus down.
+the environment) and owns it; the transport adds a receive filter for its identifier to the
+bus's own filters (a bus without filters gets XCP's alone) and never shuts the bus down.
 Classic frames are padded to 8 bytes, CAN FD frames to the next valid DLC length, with
 ``pad_byte`` (default 0x55: 0x00 maximizes stuff bits).
 """
@@ -112,7 +112,9 @@ class CanTransport:
         else:
             self.tx_id, self.rx_id = self.ids.slave_to_master, self.ids.master_to_slave
         mask = 0x1FFFFFFF if self.ids.extended else 0x7FF
-        bus.set_filters([{"can_id": self.rx_id, "can_mask": mask, "extended": self.ids.extended}])
+        ours = {"can_id": self.rx_id, "can_mask": mask, "extended": self.ids.extended}
+        theirs = list(getattr(bus, "filters", None) or [])   # the caller's, kept
+        bus.set_filters(theirs + [ours] if ours not in theirs else theirs)
         self.frames_sent = 0
         self.frames_received = 0
 

@@ -18,7 +18,9 @@ log = logging.getLogger(__name__)
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("design", help="design the robust fine seek controller (design.json)")
-    p.add_argument("--config", required=True, type=Path, help="design configuration (TOML)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="design configuration (TOML; default: the built-in one `fineseek run` "
+                        "uses, the paper's DVD 12X design)")
     p.add_argument("--disturbance", type=Path,
                    help="disturbance estimate JSON: {'frequency_hz': [...], "
                         "'amplitude_m_s': [...], 'k_c': float}; fits W instead of [weight]")
@@ -61,14 +63,11 @@ def _load_disturbance(path: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from design.config import DesignConfig
-    from design.errors import ConfigError, DesignError
+    from bench.plan import load_config
+    from design.errors import DesignError
     from design.pipeline import run_design, weight_from_disturbance
 
-    try:
-        cfg = DesignConfig.load(args.config)
-    except ConfigError as exc:
-        raise UsageError(str(exc)) from exc
+    cfg = load_config(args.config)
     weight, k_c = None, 1.0
     if args.disturbance is not None:
         dist = _load_disturbance(args.disturbance)
@@ -90,6 +89,10 @@ def run(args: argparse.Namespace) -> int:
 
         q = result.realization.controller
         write_output(args.image, image.pack(q, q.fmt.loop_rate_hz))
+    if getattr(args, "json", False):
+        print(json.dumps({**data, "output": str(out),
+                          "image": None if args.image is None else str(args.image)}, indent=2))
+        return 0
     c = data["controller"]
     print(f"controller order {c['order']}, gamma {c['gamma']:.4f}, lambda {c['lambda']:.4g}, "
           f"worst ||WS|| on the box {c['robust_gamma_worst']:.4f}")

@@ -2,7 +2,8 @@
 line, until SIGINT or SIGTERM.
 
 The first line on stdout is ``endpoint: ...``: the bench arguments that reach the board
-(``--can INTERFACE:CHANNEL [--fd]`` or ``--serial PATH``).
+(``--can INTERFACE:CHANNEL [--fd]`` or ``--serial PATH``, with the ``--a2l`` and
+``--key-library`` it serves); with ``--json`` it is a JSON object whose ``endpoint`` says it.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ import threading
 from bench.connection import (
     EMULATED_BITRATE,
     EMULATED_DATA_BITRATE,
+    LinkSettings,
     add_link_arguments,
-    can_ids,
-    open_can_bus,
+    link_settings,
+    open_can_from_args,
 )
 from bench.errors import LinkError
 
@@ -28,26 +30,47 @@ log = logging.getLogger(__name__)
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="run the emulated board (XCP slave) on CAN or serial",
                        description="Run the emulated board as an XCP slave. With wire time "
-                                   "and physics paced to wall time unless --fast.")
+                                   "and physics paced to wall time unless --fast. With --a2l "
+                                   "it serves the layout, CAN identifiers, MAX_CTO, SxI "
+                                   "framing and checksum type a board's A2L file describes "
+                                   "(a foreign board), with --key-library its seed/key.")
     add_link_arguments(p, side="board")
     p.set_defaults(func=run)
 
 
-def _start(args: argparse.Namespace, scenario):
+def _endpoint(args: argparse.Namespace, where: str) -> str:
+    """The bench arguments that reach the board."""
+    parts = [where]
+    if args.a2l is not None:
+        parts.append(f"--a2l {args.a2l}")
+    if args.a2l_names is not None:
+        parts.append(f"--a2l-names {args.a2l_names}")
+    if args.key_library is not None:
+        parts.append(f"--key-library {args.key_library}")
+    if where.startswith("--can"):
+        parts += ["--fd"] if args.fd else []
+        parts += [f"--can-ids {args.can_ids}"] if args.can_ids else []
+        parts += ["--extended-ids"] if args.extended_ids else []
+    elif args.baud is not None:
+        parts.append(f"--baud {args.baud}")
+    return " ".join(parts)
+
+
+def _start(args: argparse.Namespace, scenario, settings: LinkSettings):
     """Start the board; returns (board, endpoint, resources to close)."""
     from emulator.board import serve_can_board, serve_serial_board
 
     realtime = not args.fast
+    common = dict(scenario=scenario, realtime=realtime, a2l=settings.a2l,
+                  key_function=settings.key_function)
     if args.can is not None:
-        bus = open_can_bus(args.can, fd=args.fd)
-        endpoint = (f"--can {args.can}" + (" --fd" if args.fd else "")
-                    + (f" --can-ids {args.can_ids}" if args.can_ids else "")
-                    + (" --extended-ids" if args.extended_ids else ""))
+        bus = open_can_from_args(args, settings)
+        endpoint = _endpoint(args, f"--can {args.can}")
         try:
-            board = serve_can_board(bus, scenario=scenario, fd=args.fd, ids=can_ids(args),
-                                    realtime=realtime, bitrate=args.bitrate or EMULATED_BITRATE,
-                                    data_bitrate=args.data_bitrate or EMULATED_DATA_BITRATE,
-                                    endpoint=endpoint)
+            board = serve_can_board(bus, fd=settings.fd, ids=settings.ids,
+                                    bitrate=settings.bitrate or EMULATED_BITRATE,
+                                    data_bitrate=settings.data_bitrate or EMULATED_DATA_BITRATE,
+                                    endpoint=endpoint, **common)
         except BaseException:
             bus.shutdown()
             raise
@@ -56,24 +79,30 @@ def _start(args: argparse.Namespace, scenario):
         from emulator.board_pty import PtyPort
 
         port = PtyPort()
-        endpoint = f"--serial {port.name}"
-        board = serve_serial_board(port, scenario=scenario, baudrate=args.baud,
-                                   realtime=realtime, endpoint=endpoint)
+        endpoint = _endpoint(args, f"--serial {port.name}")
+        try:
+            board = serve_serial_board(port, framing=settings.framing, baudrate=settings.baud,
+                                       endpoint=endpoint, **common)
+        except BaseException:
+            port.close()
+            raise
         return board, endpoint, [port.close]
     from protocol import XcpError
 
+    endpoint = _endpoint(args, f"--serial {args.serial}")
     try:
-        board = serve_serial_board(args.serial, scenario=scenario, baudrate=args.baud,
-                                   realtime=realtime, endpoint=f"--serial {args.serial}")
+        board = serve_serial_board(args.serial, framing=settings.framing,
+                                   baudrate=settings.baud, endpoint=endpoint, **common)
     except XcpError as exc:
         raise LinkError(str(exc)) from None
-    return board, f"--serial {args.serial}", []
+    return board, endpoint, []
 
 
 def run(args: argparse.Namespace) -> int:
     from bench.connection import load_scenario
 
     scenario = load_scenario(args.scenario)
+    settings = link_settings(args)
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -81,11 +110,21 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    board, endpoint, closers = _start(args, scenario)
+    board, endpoint, closers = _start(args, scenario, settings)
     try:
-        print(f"endpoint: {endpoint}", flush=True)
-        print(f"board: {board.firmware.identification(0).decode()} "
-              f"({'fast' if args.fast else 'realtime'})", file=sys.stderr, flush=True)
+        ident = board.firmware.identification(0).decode()
+        if getattr(args, "json", False):
+            import json
+
+            print(json.dumps({"endpoint": endpoint, "board": ident, "fast": bool(args.fast),
+                              "a2l": None if settings.a2l is None else str(settings.a2l.path),
+                              "checksum": (settings.a2l.checksum_type.name if settings.a2l
+                                           else "XCP_CRC_32")}), flush=True)
+        else:
+            print(f"endpoint: {endpoint}", flush=True)
+            print(f"board: {ident} ({'fast' if args.fast else 'realtime'}"
+                  + (f"; {settings.a2l.describe()}" if settings.a2l else "") + ")",
+                  file=sys.stderr, flush=True)
         while not stop.wait(0.2):
             if not board.running:
                 raise LinkError(f"the board stopped serving: {board.server.error}")

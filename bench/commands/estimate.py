@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from pathlib import Path
 
 from bench.units import MM_PER_M
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,10 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "regulate-mode captures, pick the rotation harmonics and "
                                    "average them over the disks at each speed.")
     p.add_argument("captures", nargs="+", type=Path, metavar="CAPTURE.mcap")
-    k = p.add_mutually_exclusive_group(required=True)
+    k = p.add_mutually_exclusive_group()
     k.add_argument("--k-c", type=float, help="compensated gain K_c from the gain adjustment")
     k.add_argument("--adjust", type=Path, metavar="adjust.json",
-                   help="take K_c from `fineseek adjust`'s result")
+                   help="take K_c from `fineseek adjust`'s result (default: adjust.json if "
+                        "it is here, else K_c = 1, the nominal plant, as `fineseek run` "
+                        "without a gain adjustment)")
     p.add_argument("--config", metavar="FILE", type=Path, help="design configuration TOML")
     p.add_argument("--design-rpm", type=float,
                    help="the speed the design is for (default: the fastest captured)")
@@ -48,6 +53,13 @@ def _k_c(args: argparse.Namespace) -> float:
         if not args.k_c > 0:
             raise UsageError(f"--k-c must be > 0, got {args.k_c}")
         return float(args.k_c)
+    if args.adjust is None:
+        default = Path("adjust.json")
+        if not default.is_file():
+            log.warning("no --k-c, no --adjust and no adjust.json here: K_c = 1 (the nominal "
+                        "plant)")
+            return 1.0
+        args.adjust = default
     try:
         value = json.loads(args.adjust.read_text())["k_c"]
     except (OSError, ValueError, KeyError, TypeError) as exc:

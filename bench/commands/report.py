@@ -16,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "report is replaced only when the new one is complete.",
     )
     p.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="the run directory")
-    p.add_argument("-o", "--output", metavar="FILE", type=Path,
+    p.add_argument("--out", "-o", "--output", dest="output", metavar="FILE", type=Path,
                    help="where to write the report (default: RUN_DIR/report.html)")
     p.set_defaults(func=run)
 

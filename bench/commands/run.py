@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="design configuration TOML (default: the paper's DVD 12X design)")
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
                    help="run directory (default: runs/run-YYYYmmdd-HHMMSS)")
+    p.add_argument("--force", action="store_true",
+                   help="write into --out even if it holds files (a previous run's are "
+                        "overwritten)")
     p.add_argument("--ram-only", action="store_true",
                    help="stop after the RAM trial: do not program flash")
     p.add_argument("--weight-from-config", action="store_true",
@@ -79,6 +82,40 @@ def _print_summary(result, out: Path) -> None:
     print("\n".join(lines))
 
 
+def step_printer(stream=None, clock=time.monotonic):
+    """An ``on_event`` hook that writes each step's start and end as one line to ``stream``
+    (default stderr) when it is a terminal, or None when it is not: a run shows what it is
+    doing instead of keeping quiet for half a minute.
+
+    Parameters
+    ----------
+    stream : text file, optional
+        Where to write (default ``sys.stderr``).
+    clock : callable
+        Seconds since some start (for the elapsed time on each line).
+    """
+    stream = stream or sys.stderr
+    if not (hasattr(stream, "isatty") and stream.isatty()):
+        return None
+    t0 = clock()
+
+    def hook(kind: str, message: str, data) -> None:
+        if kind == "step":
+            stream.write(f"[{clock() - t0:6.1f} s] {message}\n")
+            stream.flush()
+
+    return hook
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """A run directory must be new or empty, unless ``--force``."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise UsageError(f"--out {out}: a run directory that is not empty (another run's "
+                         "files would be mixed with this one's); name a new one, or --force")
+
+
 def run(args: argparse.Namespace) -> int:
     from bench import progress
     from bench.plan import load_config, run_plan
@@ -93,8 +130,11 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plan = run_plan(cfg)
     out = args.out or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+    _check_out(out, args.force)
+    from bench.connection import link_settings, refuse_embedded_only
+
+    refuse_embedded_only(args)
+    args.link_settings = link_settings(args)   # bad files and options: before any output
     scenario_name = (str(args.scenario) if args.scenario else "default (DVD 12X)") \
         if not (args.can or args.serial) else "hardware"
     link = LinkPlug(args)
@@ -115,7 +155,8 @@ def run(args: argparse.Namespace) -> int:
         plugs={"link": link, "recording": recording},
         options=RunOptions(cfg, plan, ram_only=args.ram_only,
                            weight_from_config=args.weight_from_config),
-        state=RunState(), on_event=recording.log_event)
+        state=RunState(), on_event=[h for h in (recording.log_event,
+                                                None if as_json else step_printer()) if h])
     result = session.run()
     build_report(out)
     if as_json:
