@@ -423,7 +423,7 @@ def open_can_bus(spec: str, *, fd: bool = False, bitrate: int | None = None,
     head, sep, rest = spec.partition(":")
     if head == "config":
         if sep and rest:
-            config["context"] = rest
+            config["config_context"] = rest
     else:
         if not sep or not head or not rest:
             raise UsageError(f"--can {spec!r}: expected INTERFACE:CHANNEL, e.g. "
