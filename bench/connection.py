@@ -463,6 +463,27 @@ def open_can_from_args(args: argparse.Namespace, settings: LinkSettings) -> Any:
                         bus_kwargs=getattr(args, "bus_kwargs", None))
 
 
+def open_serial_line(url: str, baud: int, line: dict[str, Any], poll_s: float = 0.002) -> Any:
+    """A pyserial port with the parity and stop bits ``line`` gives (``serial_options`` of
+    the A2L's XCP_ON_SxI); a line that does not take them (a pty) is a LinkError (exit 3)."""
+    import serial
+
+    try:
+        from termios import error as line_error
+    except ImportError:          # not POSIX
+        line_error = OSError
+    port = None
+    try:
+        port = serial.serial_for_url(url, baudrate=baud, timeout=poll_s, **line)
+        port.timeout = poll_s            # what the SxI transport sets: reconfigures the line
+    except (ValueError, OSError, line_error, serial.SerialException) as exc:
+        if port is not None:
+            port.close()
+        raise LinkError(f"serial port {url!r} with parity {line['parity']} and "
+                        f"{line['stopbits']} stop bit(s): {exc}") from None
+    return port
+
+
 def refuse_embedded_only(args: argparse.Namespace) -> None:
     """``--scenario``/``--fast`` with a hardware link: exit 2, one line (they would be
     ignored)."""
@@ -517,9 +538,15 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
         if args.serial is not None:
             kind = "sxi"
             description = f"XCP on SxI {args.serial} at {settings.baud} baud"
+            port: Any = args.serial
+            line = settings.a2l.link.serial_options if settings.a2l is not None else None
+            if line is not None and line != {"parity": "N", "stopbits": 1}:
+                # the A2L's parity and stop bits (ASYNCH_FULL_DUPLEX_MODE)
+                port = open_serial_line(args.serial, settings.baud, line)
+                stack.callback(port.close)
+                description += f", parity {line['parity']}, {line['stopbits']} stop bit(s)"
             try:
-                transport = SerialTransport(args.serial, settings.framing,
-                                            baudrate=settings.baud)
+                transport = SerialTransport(port, settings.framing, baudrate=settings.baud)
             except XcpError as exc:
                 raise LinkError(str(exc)) from None
             stack.callback(transport.close)

@@ -90,12 +90,21 @@ def _start(args: argparse.Namespace, scenario, settings: LinkSettings):
     from protocol import XcpError
 
     endpoint = _endpoint(args, f"--serial {args.serial}")
+    port, closers = args.serial, []
+    line = settings.a2l.link.serial_options if settings.a2l is not None else None
+    if line is not None and line != {"parity": "N", "stopbits": 1}:
+        from bench.connection import open_serial_line  # the A2L's parity, stop bits
+
+        port = open_serial_line(args.serial, settings.baud, line)
+        closers.append(port.close)
     try:
-        board = serve_serial_board(args.serial, framing=settings.framing,
+        board = serve_serial_board(port, framing=settings.framing,
                                    baudrate=settings.baud, endpoint=endpoint, **common)
     except XcpError as exc:
+        for close in closers:
+            close()
         raise LinkError(str(exc)) from None
-    return board, endpoint, []
+    return board, endpoint, closers
 
 
 def run(args: argparse.Namespace) -> int:

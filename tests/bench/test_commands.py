@@ -56,6 +56,23 @@ def test_adjust_capture_estimate_chain(tmp_path, capsys):
     est = np.array([h["amplitude_mm_s"] for h in data["speeds"]["7200"]["harmonics"]]) * 1e-3
     assert np.max(np.abs(est[:4] / truth[:4] - 1)) < 0.03
     assert data["k_c"] == pytest.approx(k_c)
+    # without --k-c or --adjust: ./adjust.json, as `adjust` wrote it, else K_c = 1 (as a run
+    # without a gain adjustment)
+    import os
+
+    here = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        assert run_cli("estimate", *caps, "--out", tmp_path / "d2.json") == 0
+        assert json.loads((tmp_path / "d2.json").read_text())["k_c"] == pytest.approx(k_c)
+        os.chdir(tmp_path / "..")
+        other = tmp_path.parent / f"{tmp_path.name}-none"
+        other.mkdir()
+        os.chdir(other)
+        assert run_cli("estimate", *caps, "--out", other / "d3.json") == 0
+        assert json.loads((other / "d3.json").read_text())["k_c"] == 1.0
+    finally:
+        os.chdir(here)
     # the disturbance file feeds `fineseek design`
     design = tmp_path / "design.json"
     cfg = tmp_path / "design.toml"
@@ -280,3 +297,12 @@ def test_design_into_a_missing_folder_is_one_line_and_writes_nothing(tmp_path, c
     assert run_cli("design", "--config", cfg, "--out", out) == 2
     assert "cannot write" in _one_line(capsys.readouterr().err)
     assert not out.parent.exists()
+
+
+def test_design_defaults_as_run_does_and_speaks_json(tmp_path, capsys):
+    """No --config: the built-in configuration, the one `fineseek run` uses."""
+    out = tmp_path / "design.json"
+    assert run_cli("design", "--json", "--out", out) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["output"] == str(out)
+    assert printed["controller"] == json.loads(out.read_text())["controller"]

@@ -133,3 +133,23 @@ def test_foreign_board_on_can_fd_with_extended_ids(key_library):  # noqa: F811
         master_bus.shutdown()
     assert seen and all(msg.is_extended_id for msg in seen)
     assert {msg.arbitration_id for msg in seen} == {0x1ABC0001, 0x1ABC0002}
+
+
+def test_parity_from_the_a2l_reaches_the_line(tmp_path, capsys):
+    """ASYNCH_FULL_DUPLEX_MODE's parity and stop bits are applied to the serial line; a pty
+    does not take them, which is one line and exit 3."""
+    from bench.cli import main
+    from emulator.board_pty import PtyPort
+
+    (tmp_path / "foreign_xcp.a2l").write_text((DATA / "foreign_xcp.a2l").read_text().replace(
+        "PARITY_NONE ONE_STOP_BIT", "PARITY_EVEN TWO_STOP_BITS"))
+    (tmp_path / "foreign.a2l").write_text(FOREIGN.read_text())
+    assert read_board_a2l(tmp_path / "foreign.a2l").link.serial_options == \
+        {"parity": "E", "stopbits": 2}
+    port = PtyPort()
+    try:
+        assert main(["info", "--serial", port.name, "--a2l", str(tmp_path / "foreign.a2l")]) == 3
+    finally:
+        port.close()
+    err = capsys.readouterr().err
+    assert "parity E and 2 stop bit(s)" in err and err.count("\n") == 1
