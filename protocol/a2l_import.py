@@ -265,6 +265,12 @@ def _item(session: Any, inspect: Any, model: Any, name: str, symbol: str, defaul
                        "supported (IDENTICAL, LINEAR, RAT_FUNC without squared terms, "
                        "TAB_VERB are)")
     conversion, values, unit = _conversion(label, cm)
+    if int(getattr(obj, "ecuAddressExtension", 0) or 0):
+        raise A2lError(f"{label}: ECU_ADDRESS_EXTENSION {obj.ecuAddressExtension}: fineseek "
+                       "addresses with extension 0 only")
+    if getattr(obj, "bitMask", None) not in (None, 0):
+        raise A2lError(f"{label}: BIT_MASK 0x{int(obj.bitMask):X}: fineseek reads whole "
+                       "values, not bits of one")
     if kind == "CHARACTERISTIC":
         if obj.type not in ("VALUE", "VAL_BLK", "ASCII"):
             raise A2lError(f"{label}: CHARACTERISTIC of type {obj.type}: fineseek reads "

@@ -121,6 +121,11 @@ def test_names_table_of_unknown_names(tmp_path):
     ('CM_rpm 600 12000\n      PHYS_UNIT "rev/min"', 'CM_rpm 600 12000\n      PHYS_UNIT "rev/s"',
      "rev/s"),
     ("/end MOD_COMMON", "", "not a valid A2L file"),
+    ('CM_rpm 600 12000\n      PHYS_UNIT "rev/min"',
+     'CM_rpm 600 12000\n      ECU_ADDRESS_EXTENSION 2\n      PHYS_UNIT "rev/min"',
+     "ECU_ADDRESS_EXTENSION"),
+    ('CM_rpm 600 12000\n      PHYS_UNIT "rev/min"',
+     'CM_rpm 600 12000\n      BIT_MASK 0x0F\n      PHYS_UNIT "rev/min"', "BIT_MASK"),
 ])
 def test_unusable_files_refused_by_name(tmp_path, old, new, message):
     path = _edited(tmp_path, (old, new))
