@@ -146,6 +146,9 @@ def _import_pya2l() -> Any:
     hook = sys.excepthook
     try:
         import pya2l
+    except ImportError as exc:
+        raise A2lError("reading an A2L file needs the optional A2L parser (pya2ldb, GPL-2.0): "
+                       "pip install 'fineseek[a2l]'") from exc
     finally:
         sys.excepthook = hook  # pya2l installs rich's traceback printer on import
     _quiet_pya2l()
