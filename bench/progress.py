@@ -22,6 +22,17 @@ def enabled() -> bool:
 
 
 @contextmanager
+def disabled() -> Iterator[None]:
+    """No progress bars inside the block (a campaign's drives: its own bar counts them)."""
+    global _enabled
+    before, _enabled = _enabled, False
+    try:
+        yield
+    finally:
+        _enabled = before
+
+
+@contextmanager
 def bar(description: str, unit: str = "B") -> Iterator[ProgressFn | None]:
     """A ``progress(done, total)`` callback drawing a bar on stderr, or None when disabled."""
     if not enabled():

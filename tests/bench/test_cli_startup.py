@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 HEAVY = ("numpy", "scipy", "cvxpy", "clarabel", "numba", "control", "matplotlib", "can",
-         "serial", "mcap")
+         "serial", "mcap", "dask", "distributed", "pyarrow", "pandas")
 
 
 def test_building_the_cli_imports_no_heavy_package():
