@@ -15,7 +15,7 @@ from bench.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_for
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
 COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "seek",
-            "report", "simulate", "emulate", "a2l"]
+            "report", "simulate", "emulate", "a2l", "campaign"]
 
 log = logging.getLogger("fineseek")
 
