@@ -69,6 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="how long to wait for the scheduler and its first worker, s "
                         "(default 10)")
+    p.add_argument("--checkpoint", type=float, default=10.0, metavar="S",
+                   help="rewrite the table and campaign.json with the drives complete so far "
+                        "every S seconds (default 10)")
     p.add_argument("--min-yield", type=_fraction, metavar="Y",
                    help="exit 1 unless the yield's lower confidence bound is at least Y")
     p.set_defaults(func=run)
@@ -139,13 +142,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers {workers}: expected 0 (in this process) or more")
     if args.scheduler is not None and args.workers is not None:
         raise UsageError("--workers is for the local cluster; a --scheduler brings its own")
-    if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
-        raise UsageError("--connect-timeout must be a positive number of seconds")
-    controller = None
-    interlocks = None
-    if args.design is not None:
-        controller = ctl.load_design(args.design)
-        interlocks = ctl.check_on_board(controller, cfg, plan)
+    if args.scheduler is not None and "://" not in args.scheduler:
+        raise UsageError(f"--scheduler {args.scheduler!r}: expected PROTOCOL://HOST:PORT, "
+                         "e.g. tcp://10.0.0.5:8786")
+    for name in ("connect_timeout", "checkpoint"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"--{name.replace('_', '-')} must be a positive number of "
+                             f"seconds, got {value:g}")
+    controller = None if args.design is None else ctl.load_design(args.design)
     out = _out_dir(args)
 
     in_process = args.scheduler is None and workers == 0
@@ -156,16 +161,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         executor_cm = dask_client(workers, args.scheduler, args.connect_timeout)
     with executor_cm as executor:
+        default = controller is None
+        if not default:  # a design for another board is refused before anything is written
+            interlocks = ctl.check_on_board(controller, cfg, plan)
         out.mkdir(parents=True, exist_ok=True)
         atomic_write(out / "population.toml", population.text)
-        if controller is None:
+        if default:
             with progress.spinner("designing the default drive"):
                 path = ctl.design_default(out / "design", cfg, plan)
             controller = ctl.load_design(path)
             interlocks = ctl.check_on_board(controller, cfg, plan)
-            default = True
-        else:
-            default = False
         atomic_write(out / "design.json", Path(controller.source).read_bytes())
         ctx = CampaignContext(population, controller, cfg, plan)
         meta = {
@@ -181,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
         }
         indices = range(population.drives)
         with progress.bar("campaign", unit="drive") as bar:
-            collector = Collector(out, ctx, meta, population.drives, progress=bar)
+            collector = Collector(out, ctx, meta, population.drives,
+                                  checkpoint_s=args.checkpoint, progress=bar)
             try:
                 if in_process:
                     run_in_process(ctx, indices, collector.add)
