@@ -151,14 +151,22 @@ def _summary(data: dict[str, Any]) -> dict[str, Any]:
             "k_c": data.get("k_c"), "sections": len(data["discrete"]["sections"])}
 
 
+#: XCP t1 of a campaign's embedded boards, s. The board answers in milliseconds; a repeat after
+#: a timeout on a loaded machine is not harmless (a repeated write of the capture trigger can
+#: run a capture twice, and the drive's figures then differ from a rerun's), so the campaign
+#: waits long rather than repeat (docs/campaign.md, "Determinism").
+CAMPAIGN_T1_S = 30.0
+
+
 def embedded_args(scenario: str | Path | None = None) -> argparse.Namespace:
-    """The link options of the embedded emulated board with ``--fast`` timing, and the
-    scenario file ``scenario`` (None: the built-in drive)."""
+    """The link options of the embedded emulated board with ``--fast`` timing, the scenario
+    file ``scenario`` (None: the built-in drive) and the campaign's t1."""
     from bench.connection import add_link_arguments
 
     parser = argparse.ArgumentParser(add_help=False)
     add_link_arguments(parser)
-    argv = ["--fast"] + ([] if scenario is None else ["--scenario", str(scenario)])
+    argv = ["--fast", "--timeout", str(CAMPAIGN_T1_S)]
+    argv += [] if scenario is None else ["--scenario", str(scenario)]
     return parser.parse_args(argv)
 
 

@@ -20,6 +20,8 @@ from __future__ import annotations
 import logging
 import math
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -121,6 +123,8 @@ def drive_columns(speeds_rpm: tuple[float, ...]) -> list[tuple[str, str, str]]:
                                  "comma-separated"),
         ("verdict", "str", "pass, or what failed with its figure and limit"),
         ("error", "str", "the link or board error (empty: none)"),
+        ("link_repeats", "int", "XCP exchanges repeated after a timeout or a lost frame on "
+                                "the drive's link (not 0: a rerun may give other figures)"),
     ]
     return cols
 
@@ -128,7 +132,8 @@ def drive_columns(speeds_rpm: tuple[float, ...]) -> list[tuple[str, str, str]]:
 def _empty_row(drive: DriveSpec, speeds_rpm: tuple[float, ...]) -> dict[str, Any]:
     row: dict[str, Any] = {name: None for name, _, _ in drive_columns(speeds_rpm)}
     row.update(drive.row())
-    row.update(passed=False, outcome="fail", stage="", failed_checks="", verdict="", error="")
+    row.update(passed=False, outcome="fail", stage="", failed_checks="", verdict="", error="",
+               link_repeats=0)
     return row
 
 
@@ -152,11 +157,16 @@ def run_drive(ctx: CampaignContext, index: int) -> dict[str, Any]:
         An exception the exit-code table does not know (a bug), with its traceback; every
         known error of the link, the board or the scoring ends the row as an ``error``.
     """
+    from threadpoolctl import threadpool_limits
+
     from bench import progress
 
     drive = draw_drive(ctx.population, index)
     row = _empty_row(drive, ctx.speeds_rpm)
-    with progress.disabled(), tempfile.TemporaryDirectory(prefix="fineseek-drive-") as tmp:
+    # one BLAS thread, as in a Dask worker: the same rounding wherever the drive runs, and no
+    # BLAS threads spinning against the board's on two cores (3x slower in this process)
+    with progress.disabled(), threadpool_limits(limits=1), \
+            tempfile.TemporaryDirectory(prefix="fineseek-drive-") as tmp:
         scenario = Path(tmp) / f"drive-{index}.toml"
         scenario.write_text(drive.scenario_toml(ctx.speeds_rpm[0]), encoding="utf-8")
         try:
@@ -204,7 +214,7 @@ def _procedure(ctx: CampaignContext, scenario: Path, row: dict[str, Any]) -> Non
     from bench.interlocks import check_image
 
     cfg, plan, controller = ctx.config, ctx.plan, ctx.controller
-    with open_link(embedded_args(scenario)) as link:
+    with open_link(embedded_args(scenario)) as link, _counting_repeats(link.master, row):
         board = BoardClient(link.master)
         ident = board.identify()
         row["stage"] = "gain_adjustment"
@@ -234,6 +244,19 @@ def _procedure(ctx: CampaignContext, scenario: Path, row: dict[str, Any]) -> Non
     _score_row(row, scores)
     if not row["passed"]:
         raise CheckFailed(row["verdict"])
+
+
+@contextmanager
+def _counting_repeats(master: Any, row: dict[str, Any]) -> Iterator[None]:
+    """Record in ``row`` how many exchanges the master repeated, however the block ends."""
+    try:
+        yield
+    finally:
+        stats = getattr(master, "stats", {})
+        row["link_repeats"] = int(stats.get("repeats", 0)) + int(stats.get("synch", 0))
+        if row["link_repeats"]:
+            log.warning("drive %d: %d XCP exchanges repeated; its figures may differ from a "
+                        "rerun's", row["drive"], row["link_repeats"])
 
 
 def _score_row(row: dict[str, Any], scores: dict[float, Any]) -> None:

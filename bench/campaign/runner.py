@@ -119,8 +119,12 @@ def dask_client(workers: int, scheduler: str | None = None,
         executor = Executor("scheduler", 0, scheduler, client)
     else:
         with _children_ignore_sigint():
+            # on the loopback only; no dashboard, and its HTTP server on a free port
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   host="127.0.0.1", dashboard_address=None,
+                                   scheduler_kwargs={"dashboard": False,
+                                                     "dashboard_address": "127.0.0.1:0"},
+                                   silence_logs=logging.ERROR)
         client = Client(cluster, set_as_default=False)
         executor = Executor("local-cluster", workers, cluster.scheduler_address, client)
     try:
