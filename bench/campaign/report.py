@@ -34,7 +34,7 @@ def _num(value: Any, digits: int = 4) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
-        return f"{value:.{digits}g}"
+        return f"{value:.0f}" if abs(value) >= 10 ** digits else f"{value:.{digits}g}"
     return _e(value)
 
 
@@ -92,8 +92,12 @@ def draw_figures(out_dir: Path, rows: Sequence[Mapping[str, Any]],
 
     figs = []
     fig, axes = _figure()
+    short = {"tracking_error_mm_s": "tracking error during the move",
+             "max_error_mm_s": "error at a rotation harmonic",
+             "residual_mm_s": "residual at arrival"}
     for ax, c in zip(axes, CHECKS, strict=True):
-        _histogram(ax, rows, c.key, f"{c.label}, mm/s", limits_mm_s.get(c.limit))
+        _histogram(ax, rows, c.key, f"{short.get(c.key, c.label)}, mm/s",
+                   limits_mm_s.get(c.limit))
     figs.append((_save(fig, out_dir / "figures" / "seek_figures.png"),
                  "The seek test's three figures over the drives (the worst over the speeds), "
                  "passing and failing drives stacked, with each figure's limit: the tracking "
@@ -102,7 +106,8 @@ def draw_figures(out_dir: Path, rows: Sequence[Mapping[str, Any]],
     fig, axes = _figure()
     _histogram(axes[0], rows, "k_c", "K_c found by the gain adjustment")
     _histogram(axes[1], rows, "eccentricity_um", "disk eccentricity, µm")
-    _histogram(axes[2], rows, "beta", "actuator beta, 1/s²")
+    _histogram(axes[2], [{**r, "beta_k": r["beta"] / 1e3} for r in rows], "beta_k",
+               "actuator beta, 10³/s²")
     figs.append((_save(fig, out_dir / "figures" / "drives.png"),
                  "The drives: the gain adjustment's K_c, the disk's eccentricity and the "
                  "actuator's stiffness beta, passing and failing drives stacked."))
@@ -136,10 +141,11 @@ table{border-collapse:collapse;margin:6px 0 12px;background:#fff}
 th,td{border:1px solid #d6dae0;padding:4px 8px;text-align:left;vertical-align:top}
 thead th{background:#eef1f5} table.kv th{background:#f4f6f8;font-weight:600;width:260px}
 table.num td{text-align:right;font-variant-numeric:tabular-nums}
-table.num td.text{text-align:left}
+table.num td.text{text-align:left} td.verdict{min-width:260px} .wide{overflow-x:auto}
 .banner{padding:14px 18px;border-radius:6px;font-size:20px;font-weight:700;margin:16px 0;
  color:#fff} .banner .why{display:block;font-size:14px;font-weight:400;margin-top:4px}
-.complete{background:#2e7d32} .low{background:#c62828} .interrupted,.running{background:#546e7a}
+.complete{background:#2e7d32} .some{background:#1565c0}
+.interrupted,.running{background:#546e7a}
 .failed{background:#e65100}
 figure{margin:16px 0;background:#fff;border:1px solid #d6dae0;padding:8px}
 figure img{max-width:100%;height:auto;display:block;margin:0 auto}
@@ -162,22 +168,25 @@ def _rows_table(rows: Sequence[Mapping[str, Any]], scenarios: Mapping[int, str])
 
     if not rows:
         return "<p>None.</p>"
+    short = {"tracking_error_mm_s": "tracking", "max_error_mm_s": "harmonic",
+             "residual_mm_s": "residual"}
     head = ["drive", "k, (m/s)/A", "alpha, 1/s", "beta, 1/s²", "eccentricity, µm", "decay",
-            "K_c"] + [f"{c.label}, mm/s" for c in CHECKS] + ["worst / limit", "verdict",
-                                                             "scenario"]
+            "K_c"] + [f"{short.get(c.key, c.label)}, mm/s" for c in CHECKS] + [
+        "worst / limit", "verdict", "scenario"]
     body = []
     for r in rows:
         cells = [_num(r["drive"]), _num(r["k"]), _num(r["alpha"]), _num(r["beta"]),
                  _num(r["eccentricity_um"]), _num(r["harmonic_decay"], 3), _num(r["k_c"])]
         cells += [_num(r.get(f), 3) for f in FIGURES]
         cells.append(_num(r.get("worst_over_limit"), 3))
-        verdict = r["error"] or r["verdict"]
-        cells.append(f'<span class="text">{_e(verdict)}</span>')
-        path = scenarios.get(int(r["drive"]))
-        cells.append(f"<code>{_e(path)}</code>" if path else "—")
-        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    return ('<table class="num"><thead><tr>' + "".join(f"<th>{_e(h)}</th>" for h in head)
-            + "</tr></thead><tbody>" + "".join(body) + "</tbody></table>")
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells)
+                    + f'<td class="text verdict">{_e(r["error"] or r["verdict"])}</td>'
+                    + '<td class="text">' + (f"<code>{_e(scenarios[int(r['drive'])])}</code>"
+                                             if int(r["drive"]) in scenarios else "—")
+                    + "</td></tr>")
+    return ('<div class="wide"><table class="num"><thead><tr>'
+            + "".join(f"<th>{_e(h)}</th>" for h in head)
+            + "</tr></thead><tbody>" + "".join(body) + "</tbody></table></div>")
 
 
 def render(data: Mapping[str, Any], figures: Sequence[tuple[Path, str]],
@@ -192,7 +201,7 @@ def render(data: Mapping[str, Any], figures: Sequence[tuple[Path, str]],
                 f"{level} confidence interval [{_percent(lo)}, {_percent(hi)}] "
                 f"({res['ci_method']})")
     why = ""
-    cls = "complete" if passed == n else "low"
+    cls = "complete" if passed == n else "some"
     if status != "complete":
         cls = status
         why = (f'<span class="why">{_e(status)}: {data["drives_done"]} of '
