@@ -81,6 +81,9 @@ def _out_dir(args: argparse.Namespace) -> Path:
     out = args.out or Path("campaigns") / time.strftime("campaign-%Y%m%d-%H%M%S")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out}: exists and is not an empty directory")
+    parent = next((p for p in out.absolute().parents if p.exists()), None)
+    if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"--out {out}: cannot create it under {parent}")
     return out
 
 

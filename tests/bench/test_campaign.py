@@ -157,6 +157,17 @@ def test_a_missing_or_broken_design_is_exit_2_and_nothing_written(tmp_path, caps
     assert not out.exists()
 
 
+def test_an_out_directory_in_use_is_exit_2(tmp_path, capsys, design):
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "drives.parquet").write_bytes(b"an earlier campaign")
+    assert run_cli("campaign", "--population", small(tmp_path), "--design", design,
+                   "--out", used) == 2
+    assert "not an empty directory" in one_line_error(capsys.readouterr().err)
+    assert (used / "drives.parquet").read_bytes() == b"an earlier campaign"
+    assert sorted(p.name for p in used.iterdir()) == ["drives.parquet"]
+
+
 def _closed_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
