@@ -234,10 +234,17 @@ class Collector:
     checkpoint_s: float = 10.0
     progress: Callable[[int, int], None] | None = None
     rows: dict[int, Row] = field(default_factory=dict)
+    kept: int = 0
     started: float = field(default_factory=time.monotonic)
     started_utc: str = field(default_factory=_utc_now)
     first_row_s: float | None = None
     _last_write: float = field(default_factory=time.monotonic)
+
+    def keep(self, rows: Sequence[Row]) -> None:
+        """Rows of an earlier run of the campaign (``--resume``): kept as they are."""
+        for row in rows:
+            self.rows[int(row["drive"])] = row
+        self.kept = len(self.rows)
 
     def add(self, row: Row) -> None:
         """Keep a complete row; checkpoint when it is time."""
@@ -262,8 +269,9 @@ class Collector:
                               "fineseek.campaign.design_sha256": self.ctx.controller.sha256})
         elapsed = time.monotonic() - self.started
         rate = None
-        if len(rows) > 1 and self.first_row_s is not None and elapsed > self.first_row_s:
-            rate = (len(rows) - 1) / (elapsed - self.first_row_s)
+        new = len(rows) - self.kept
+        if new > 1 and self.first_row_s is not None and elapsed > self.first_row_s:
+            rate = (new - 1) / (elapsed - self.first_row_s)
         data = {
             "schema_version": SCHEMA_VERSION, "status": status, "error": error,
             **self.meta,

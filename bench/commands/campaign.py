@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import logging
 import math
@@ -45,9 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "the drive's K_c on the RAM page, and the seek test at every speed, "
                     "scored by the seek test's three checks. Writes the per-drive table, the "
                     "yield with its confidence interval and report.html (docs/campaign.md).")
-    p.add_argument("--population", required=True, metavar="FILE", type=Path,
+    p.add_argument("--population", metavar="FILE", type=Path,
                    help="population file (TOML: spreads of k, alpha, beta, the disks, speeds, "
-                        "number of drives, seed; e.g. examples/population.toml)")
+                        "number of drives, seed; e.g. examples/population.toml); required "
+                        "unless --resume")
     p.add_argument("--design", metavar="FILE", type=Path,
                    help="design.json of the controller to release (default: design the "
                         "default drive as `fineseek run` does, on the embedded board)")
@@ -72,6 +74,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=float, default=10.0, metavar="S",
                    help="rewrite the table and campaign.json with the drives complete so far "
                         "every S seconds (default 10)")
+    p.add_argument("--resume", metavar="DIR", type=Path,
+                   help="complete an interrupted or failed campaign in DIR: its own "
+                        "population, design and drives; the drives already in its table are "
+                        "kept (give the same --config as before)")
     p.add_argument("--min-yield", type=_fraction, metavar="Y",
                    help="exit 1 unless the yield's lower confidence bound is at least Y")
     p.set_defaults(func=run)
@@ -85,6 +91,56 @@ def _out_dir(args: argparse.Namespace) -> Path:
     if parent is None or not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"--out {out}: cannot create it under {parent}")
     return out
+
+
+def _config_sha256(path: Path | None) -> str:
+    """Of the configuration file's bytes ("default" for the built-in one)."""
+    if path is None:
+        return "default"
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as exc:
+        raise UsageError(f"configuration {path}: cannot read: {exc}") from None
+
+
+def _resumable(args: argparse.Namespace) -> dict[str, Any]:
+    """What the campaign in ``--resume DIR`` was (its campaign.json), checked against this
+    invocation.
+
+    Raises
+    ------
+    bench.errors.UsageError
+        Not a campaign directory, a complete campaign, another fineseek version or
+        configuration, or inputs given that the campaign fixes (exit 2).
+    """
+    from bench.recording import software_version
+
+    given = [f"--{k}" for k in ("population", "design", "out", "drives")
+             if getattr(args, k) is not None]
+    if given:
+        raise UsageError(f"--resume takes the campaign's own population, design, drives and "
+                         f"directory; drop {', '.join(given)}")
+    path = args.resume / "campaign.json"
+    try:
+        state = json.loads(path.read_text(encoding="utf-8"))
+        status, version = state["status"], state["software_version"]
+        if not all(k in state for k in ("drives_requested", "speeds_rpm", "design")) or \
+                "sha256" not in state["design"]:
+            raise KeyError("drives_requested, speeds_rpm or design.sha256")
+    except FileNotFoundError:
+        raise UsageError(f"--resume {args.resume}: no campaign.json there") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise UsageError(f"--resume {args.resume}: not a campaign's campaign.json "
+                         f"({exc})") from None
+    if status == "complete":
+        raise UsageError(f"--resume {args.resume}: the campaign is complete")
+    if version != software_version():
+        raise UsageError(f"--resume {args.resume}: its drives ran on fineseek {version}, this "
+                         f"is {software_version()}")
+    if state.get("config_sha256") != _config_sha256(args.config):
+        raise UsageError(f"--resume {args.resume}: it ran with another configuration "
+                         f"({state.get('config')}); give the same --config")
+    return state
 
 
 def _print_summary(data: dict[str, Any], out: Path) -> None:
@@ -131,15 +187,24 @@ def run(args: argparse.Namespace) -> int:
     as_json = getattr(args, "json", False)
     progress.set_enabled(not as_json)
     # every input is checked before anything is written or started
+    resumed = None if args.resume is None else _resumable(args)
     cfg = load_config(args.config)
     plan = run_plan(cfg)
-    population = load_population(args.population)
-    if args.drives is not None:
-        if not 1 <= args.drives <= population.drives:
-            raise UsageError(f"--drives {args.drives}: the population has "
-                             f"{population.drives} drives")
-        population = dataclasses.replace(population, drives=args.drives)
-    population = population.with_speeds(population.speeds_rpm or (plan.estimate.target_rpm,))
+    if resumed is not None:
+        population = load_population(args.resume / "population.toml")
+        population = dataclasses.replace(population, drives=int(resumed["drives_requested"]))
+        population = population.with_speeds(tuple(resumed["speeds_rpm"]))
+    elif args.population is None:
+        raise UsageError("--population FILE is required (or --resume DIR)")
+    else:
+        population = load_population(args.population)
+        if args.drives is not None:
+            if not 1 <= args.drives <= population.drives:
+                raise UsageError(f"--drives {args.drives}: the population has "
+                                 f"{population.drives} drives")
+            population = dataclasses.replace(population, drives=args.drives)
+        population = population.with_speeds(population.speeds_rpm
+                                             or (plan.estimate.target_rpm,))
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     if workers < 0:
         raise UsageError(f"--workers {workers}: expected 0 (in this process) or more")
@@ -153,8 +218,16 @@ def run(args: argparse.Namespace) -> int:
         if not (math.isfinite(value) and value > 0):
             raise UsageError(f"--{name.replace('_', '-')} must be a positive number of "
                              f"seconds, got {value:g}")
-    controller = None if args.design is None else ctl.load_design(args.design)
-    out = _out_dir(args)
+    done: list[dict[str, Any]] = []
+    if resumed is not None:
+        out = args.resume
+        controller = ctl.load_design(out / "design.json")
+        if controller.sha256 != resumed["design"]["sha256"]:
+            raise UsageError(f"--resume {out}: design.json is not the one its drives ran with")
+        done = _done_rows(out, population)
+    else:
+        controller = None if args.design is None else ctl.load_design(args.design)
+        out = _out_dir(args)
 
     in_process = args.scheduler is None and workers == 0
     if in_process:
@@ -164,33 +237,42 @@ def run(args: argparse.Namespace) -> int:
     else:
         executor_cm = dask_client(workers, args.scheduler, args.connect_timeout)
     with executor_cm as executor:
-        default = controller is None
-        if not default:  # a design for another board is refused before anything is written
-            interlocks = ctl.check_on_board(controller, cfg, plan)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write(out / "population.toml", population.text)
-        if default:
-            with progress.spinner("designing the default drive"):
-                path = ctl.design_default(out / "design", cfg, plan)
-            controller = ctl.load_design(path)
-            interlocks = ctl.check_on_board(controller, cfg, plan)
-        atomic_write(out / "design.json", Path(controller.source).read_bytes())
+        if resumed is not None:
+            design_meta = resumed["design"]
+        else:
+            default = controller is None
+            if not default:  # a design for another board is refused before anything is written
+                interlocks = ctl.check_on_board(controller, cfg, plan)
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write(out / "population.toml", population.text)
+            if default:
+                with progress.spinner("designing the default drive"):
+                    path = ctl.design_default(out / "design", cfg, plan)
+                controller = ctl.load_design(path)
+                interlocks = ctl.check_on_board(controller, cfg, plan)
+            atomic_write(out / "design.json", Path(controller.source).read_bytes())
+            design_meta = {"source": str(controller.source), "default": default,
+                           "sha256": controller.sha256, "k_c": controller.k_c,
+                           "controller": controller.summary, "interlocks": interlocks}
         ctx = CampaignContext(population, controller, cfg, plan)
         meta = {
             "software_version": software_version(), "argv": sys.argv[1:],
             "population": population.to_dict(), "speeds_rpm": list(population.speeds_rpm),
-            "design": {"source": str(controller.source), "default": default,
-                       "sha256": controller.sha256, "k_c": controller.k_c,
-                       "controller": controller.summary, "interlocks": interlocks},
-            "config": str(args.config or "default"),
+            "design": design_meta,
+            "config": str(args.config or "default"), "config_sha256": _config_sha256(args.config),
             "limits_mm_s": {"tolerance": plan.seek.tolerance_m_s * MM_PER_M,
                             "v_emx": plan.seek.design_limit_m_s * MM_PER_M},
             "executor": executor.as_dict(),
+            "resumed": None if resumed is None else {
+                "status": resumed["status"], "drives_kept": len(done),
+                "updated_utc": resumed.get("updated_utc")},
         }
-        indices = range(population.drives)
+        kept = {int(r["drive"]) for r in done}
+        indices = [i for i in range(population.drives) if i not in kept]
         with progress.bar("campaign", unit="drive") as bar:
             collector = Collector(out, ctx, meta, population.drives,
                                   checkpoint_s=args.checkpoint, progress=bar)
+            collector.keep(done)
             try:
                 if in_process:
                     run_in_process(ctx, indices, collector.add)
@@ -217,6 +299,22 @@ def run(args: argparse.Namespace) -> int:
                     args.min_yield)
         return EXIT_CHECK_FAILED
     return 0
+
+
+def _done_rows(out: Path, population: Any) -> list[dict[str, Any]]:
+    """The complete rows of the campaign in ``out`` (none if it has no table yet)."""
+    from bench.campaign.drive import drive_columns
+    from bench.campaign.results import read_table
+
+    table = out / "drives.parquet"
+    if not table.exists():
+        return []
+    rows = read_table(table)
+    names = [n for n, _, _ in drive_columns(population.speeds_rpm)]
+    for r in rows:
+        if list(r) != names or not 0 <= int(r["drive"]) < population.drives:
+            raise UsageError(f"--resume {out}: drives.parquet is not this campaign's table")
+    return rows
 
 
 def _finish(collector: Any, status: str, error: str | None, population: Any,

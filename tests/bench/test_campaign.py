@@ -305,3 +305,29 @@ def test_ctrl_c_leaves_complete_rows_and_exits_130(tmp_path, design):
         assert r["outcome"] in ("pass", "fail", "error") and r["passed"] is not None
         assert r["outcome"] == "error" or r["k_c"] is not None
     assert not list(out.rglob("*.part"))
+
+
+def test_resume_completes_an_interrupted_campaign_as_if_it_had_not_stopped(tmp_path, design):
+    from bench.campaign.results import write_table
+
+    pop = small(tmp_path, drives=4)
+    whole = tmp_path / "whole"
+    assert run_cli("campaign", "--population", pop, "--design", design, "--workers", "0",
+                   "--out", whole) == 0
+    rows = read_table(whole / "drives.parquet")
+    # what Ctrl-C leaves: some complete rows, status interrupted
+    part = tmp_path / "part"
+    assert run_cli("campaign", "--population", pop, "--design", design, "--workers", "0",
+                   "--out", part) == 0
+    write_table(part / "drives.parquet", [rows[0], rows[2]], [7200.0])
+    summary = json.loads((part / "campaign.json").read_text())
+    summary["status"] = "interrupted"
+    (part / "campaign.json").write_text(json.dumps(summary))
+    assert run_cli("campaign", "--resume", part, "--workers", "0") == 0
+    assert read_table(part / "drives.parquet") == rows
+    resumed = json.loads((part / "campaign.json").read_text())
+    assert resumed["status"] == "complete" and resumed["resumed"]["drives_kept"] == 2
+    assert resumed["results"]["passed"] == sum(r["passed"] for r in rows)
+    # a complete campaign, or other inputs, are not resumed
+    assert run_cli("campaign", "--resume", part, "--workers", "0") == 2
+    assert run_cli("campaign", "--resume", whole, "--population", pop) == 2
