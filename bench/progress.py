@@ -33,18 +33,20 @@ def disabled() -> Iterator[None]:
 
 
 @contextmanager
-def bar(description: str, unit: str = "B") -> Iterator[ProgressFn | None]:
-    """A ``progress(done, total)`` callback drawing a bar on stderr, or None when disabled."""
+def bar(description: str, unit: str = "B", scale: bool = True) -> Iterator[ProgressFn | None]:
+    """A ``progress(done, total)`` callback drawing a bar on stderr, or None when disabled
+    (``scale``: k/M prefixes, for bytes)."""
     if not enabled():
         yield None
         return
     from tqdm import tqdm
 
-    with tqdm(desc=description, unit=unit, unit_scale=True, leave=False,
+    with tqdm(desc=description, unit=unit, unit_scale=scale, leave=False,
               file=sys.stderr) as t:
         def update(done: int, total: int) -> None:
             if t.total != total:
                 t.total = total
+                t.refresh()
             t.update(done - t.n)
 
         yield update

@@ -240,11 +240,17 @@ class Collector:
     first_row_s: float | None = None
     _last_write: float = field(default_factory=time.monotonic)
 
+    def __post_init__(self) -> None:
+        if self.progress is not None:
+            self.progress(0, self.total)
+
     def keep(self, rows: Sequence[Row]) -> None:
         """Rows of an earlier run of the campaign (``--resume``): kept as they are."""
         for row in rows:
             self.rows[int(row["drive"])] = row
         self.kept = len(self.rows)
+        if self.progress is not None:
+            self.progress(len(self.rows), self.total)
 
     def add(self, row: Row) -> None:
         """Keep a complete row; checkpoint when it is time."""

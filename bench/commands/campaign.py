@@ -269,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
         }
         kept = {int(r["drive"]) for r in done}
         indices = [i for i in range(population.drives) if i not in kept]
-        with progress.bar("campaign", unit="drive") as bar:
+        with progress.bar("campaign", unit=" drives", scale=False) as bar:
             collector = Collector(out, ctx, meta, population.drives,
                                   checkpoint_s=args.checkpoint, progress=bar)
             collector.keep(done)
