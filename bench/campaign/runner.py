@@ -130,7 +130,7 @@ def dask_client(workers: int, scheduler: str | None = None,
     try:
         if scheduler is not None:
             _check_workers(client, scheduler, timeout_s)
-            executor.workers = len(client.scheduler_info()["workers"])
+            executor.workers = len(client.nthreads())
         yield executor
     finally:
         with suppress(Exception):
