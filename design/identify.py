@@ -174,12 +174,24 @@ def _response(f: np.ndarray, k: float, alpha: float, beta: float, kv: float,
               mode: SecondaryMode | None) -> np.ndarray:
     a, b, c = _continuous_ss(k, alpha, beta, kv, cutoff_hz, mode)
     dt = fmt.sample_time_s
-    ad, bd = _zoh(a, b, dt)
     z = np.exp(2j * np.pi * f * dt)
-    n = a.shape[0]
-    lhs = z[:, None, None] * np.eye(n)[None] - ad[None]
-    x = np.linalg.solve(lhs, np.broadcast_to(bd.astype(complex), (f.size, n, 1)))
-    return (c @ x)[:, 0, 0] * z ** (-fmt.delay_ticks)
+    # modal form: with A = V diag(lam) V^-1 the ZOH plant is the partial-fraction sum
+    # sum_i r_i (e^{lam_i dt} - 1) / lam_i / (z - e^{lam_i dt}), r_i = (c V)_i (V^-1 b)_i;
+    # a 4-6 state eigendecomposition costs a twentieth of expm, which the fit calls thousands
+    # of times. A (nearly) defective A falls back to the matrix exponential.
+    lam, vec = np.linalg.eig(a)
+    if np.all(np.abs(lam) * dt > 1e-12) and np.linalg.cond(vec) < 1e8:
+        resid = (c @ vec)[0] * np.linalg.solve(vec, b.astype(complex))[:, 0]
+        pole = np.exp(lam * dt)
+        hold = resid * np.expm1(lam * dt) / lam
+        resp = (hold[None, :] / (z[:, None] - pole[None, :])).sum(axis=1)
+    else:
+        ad, bd = _zoh(a, b, dt)
+        n = a.shape[0]
+        lhs = z[:, None, None] * np.eye(n)[None] - ad[None]
+        x = np.linalg.solve(lhs, np.broadcast_to(bd.astype(complex), (f.size, n, 1)))
+        resp = (c @ x)[:, 0, 0]
+    return resp * z ** (-fmt.delay_ticks)
 
 
 @dataclass(frozen=True)

@@ -61,8 +61,13 @@ log = logging.getLogger(__name__)
 
 #: clarabel settings: an interior point stopped by slow progress close to the optimum is
 #: accepted at the reduced tolerances (every result is checked independently afterwards).
+#: The LMIs here have a few hundred variables: clarabel's chordal decomposition splits the
+#: two dense PSD blocks into ten smaller cones and needs a third more iterations to no gain,
+#: and a second factorization thread only contends with the first on a 2-core bench PC
+#: (together 0.13 s -> 0.05 s per solve, the same optimum to 1e-5).
 SOLVER_SETTINGS = dict(reduced_tol_gap_abs=1e-5, reduced_tol_gap_rel=1e-5,
-                       reduced_tol_feas=1e-6, max_iter=300)
+                       reduced_tol_feas=1e-6, max_iter=300,
+                       chordal_decomposition_enable=False, max_threads=1)
 
 
 @dataclass(frozen=True)
