@@ -18,6 +18,7 @@ Sign convention: ``e = v_r - v_m``, ``u_f = C e``, ``L = C K_v P``, ``S = 1 / (1
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -451,6 +452,11 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
     k = np.array([a.k for _, a in acts])
     alpha = np.array([a.alpha for _, a in acts])
     beta = np.array([a.beta for _, a in acts])
+    # the closed-loop state matrix is affine in (beta, alpha, k, the mode's gain, wm^2, wm/q):
+    # built once per parameter, then summed for every loop of the sweep
+    raw = functools.partial(_mode_loop_matrix, plant.kv, wc, (Ad, Bd, Cd, Dd), (Ac, Bc, Cc, Dc))
+    m0 = raw(np.zeros(6))
+    basis = [raw(e) - m0 for e in np.eye(6)]
     worst_pm, worst_gm, worst_case, max_t = math.inf, math.inf, "", 0.0
     stable_all, first_unstable, cases = True, "", 0
     for q in unmodelled.q_values(unmodelled.sweep_q):
@@ -470,9 +476,10 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
             for sign in (1.0, -1.0):
                 L = cr[None, :] * P * (1.0 + sign * ratio) * lag[None, :]
                 pms, gms = _margins(f, L)
-                mats = np.stack([_mode_loop_matrix(plant.kv, a, unmodelled, fm, q, sign, wc,
-                                                   (Ad, Bd, Cd, Dd), (Ac, Bc, Cc, Dc))
-                                 for _, a in acts])
+                gm = sign * unmodelled.mode_gain * k
+                mats = (m0[None] + beta[:, None, None] * basis[0] + alpha[:, None, None]
+                        * basis[1] + k[:, None, None] * basis[2] + gm[:, None, None] * basis[3]
+                        + (wm * wm) * basis[4] + (wm / q) * basis[5])
                 poles_re = np.max(np.linalg.eigvals(mats).real, axis=1)
                 max_t = max(max_t, float(np.abs(L / (1.0 + L))[:, f >= band_lo / 2.0].max()))
                 cases += len(acts)
@@ -492,18 +499,21 @@ def mode_sweep(controller: control.StateSpace | control.TransferFunction, plant:
     return sweep
 
 
-def _mode_loop_matrix(kv: float, a: Actuator, um: UnmodelledDynamics, fm: float, q: float,
-                      sign: float, wc: float | None, delay: tuple, ctrl: tuple) -> np.ndarray:
-    """Closed-loop state matrix: controller -> delay -> driver -> (actuator + mode) -> -v."""
+def _mode_loop_matrix(kv: float, wc: float | None, delay: tuple, ctrl: tuple,
+                      params: np.ndarray) -> np.ndarray:
+    """Closed-loop state matrix: controller -> delay -> driver -> (actuator + mode) -> -v.
+
+    ``params`` = (beta [1/s^2], alpha [1/s], k [m/(s^2 A)], the mode's modal gain
+    [m/(s^2 A)], wm^2 [rad^2/s^2], wm / q [rad/s]); the matrix is affine in them.
+    """
     Ad, Bd, Cd, Dd = delay
     Ac, Bc, Cc, Dc = ctrl
-    wm = 2.0 * math.pi * fm
-    gm = sign * um.mode_gain * a.k
+    beta, alpha, k, gm, w2, wq = params
     # plant from the current i to v: rigid body [xi, xi'] and mode [eta, eta']
-    Ap = np.array([[0.0, 1.0, 0.0, 0.0], [-a.beta, -a.alpha, 0.0, 0.0],
-                   [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -wm * wm, -wm / q]])
+    Ap = np.array([[0.0, 1.0, 0.0, 0.0], [-beta, -alpha, 0.0, 0.0],
+                   [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, -w2, -wq]])
     Bp = np.array([[0.0], [1.0], [0.0], [1.0]])
-    Cp = np.array([[0.0, a.k, 0.0, gm]])
+    Cp = np.array([[0.0, k, 0.0, gm]])
     if wc is not None:  # driver state i: i' = wc (kv u_d - i)
         Ap = np.block([[Ap, Bp], [np.zeros((1, 4)), -wc * np.ones((1, 1))]])
         Bp = np.vstack([np.zeros((4, 1)), [[wc * kv]]])
