@@ -121,6 +121,39 @@ def _log_dc(theta: np.ndarray, n: int) -> float:
     return float(theta[0] + np.sum(theta[1:n]) - np.sum(theta[n:2 * n]))
 
 
+#: Smallest ratio between two poles (or two zeros) of the fitted weight. Roots that the fit
+#: lets coincide (it is free to: a cluster of real poles is a steeper roll-off) reach the
+#: controller, which carries W's poles, as a near-double pole near z = 1 at 500 kHz; no
+#: second-order section of 32-bit coefficients holds that to a percent (a root of a double
+#: pole moves by the square root of the coefficient's rounding). A factor of 1.5 costs the
+#: fit nothing measurable and keeps every pole pair of the controller apart.
+ROOT_SEPARATION = 1.5
+
+
+def _separation(n: int) -> list[dict]:
+    """``ln r_{i+1} - ln r_i >= ln ROOT_SEPARATION`` for the zeros and for the poles (which
+    also orders them)."""
+    gap = float(np.log(ROOT_SEPARATION))
+    cons = []
+    for lo, count in ((1, n - 1), (n, n)):
+        if count > 1:
+            cons.append({"type": "ineq",
+                         "fun": lambda th, lo=lo, c=count: np.diff(th[lo:lo + c]) - gap})
+    return cons
+
+
+def _spread(roots: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Log-roots sorted and pushed apart to the separation (inside ``[lo, hi]`` if they fit)."""
+    r = np.sort(np.asarray(roots, dtype=float))
+    gap = float(np.log(ROOT_SEPARATION))
+    for i in range(1, r.size):
+        r[i] = max(r[i], r[i - 1] + gap)
+    if r.size and r[-1] > hi:
+        r = r - min(r[-1] - hi, r[0] - lo)
+    return r
+
+
+
 def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 4,
                dc_max: float = 0.5, floor: float = 0.5) -> WeightFit:
     """Fit W(s) above ``(1 + margin) L_min`` where L_min matters.
@@ -167,6 +200,8 @@ def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 
             # the gain that lifts the shape onto the highest requirement
             theta0[0] = float(np.max(target - _log_mag(theta0, n, w_k)))
             theta0[1:] = np.clip(theta0[1:], *root_bounds)
+            theta0[1:n] = _spread(theta0[1:n], *root_bounds)
+            theta0[n:] = _spread(theta0[n:], *root_bounds)
             theta0[0] = float(np.max(target - _log_mag(theta0, n, w_k)))
             res = minimize(
                 _objective, theta0, args=(n, w_obj), method="SLSQP",
@@ -174,11 +209,12 @@ def fit_weight(req: LoopGainRequirement, margin: float = 0.05, max_order: int = 
                 constraints=[
                     {"type": "ineq", "fun": lambda th, n=n: _log_mag(th, n, w_k) - target},
                     {"type": "ineq", "fun": lambda th, n=n: np.log(dc_max) - _log_dc(th, n)},
-                ],
+                ] + _separation(n),
                 options={"maxiter": 400, "ftol": 1e-10})
             th = res.x
             ok = (np.all(_log_mag(th, n, w_k) - target >= -1e-6)
-                  and _log_dc(th, n) <= np.log(dc_max) + 1e-6 and np.all(np.isfinite(th)))
+                  and _log_dc(th, n) <= np.log(dc_max) + 1e-6 and np.all(np.isfinite(th))
+                  and all(np.all(c["fun"](th) >= -1e-6) for c in _separation(n)))
             if ok and (best is None or res.fun < best[0] - 1e-9):
                 best = (float(res.fun), th, n)
     if best is None:
