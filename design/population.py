@@ -27,6 +27,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 
+import control
 import numpy as np
 
 from design.config import DesignConfig
@@ -39,7 +40,7 @@ from design.pipeline import run_design, weight_from_disturbance
 from design.plant import Actuator, Plant
 from design.seek_sim import harmonic_disturbance, raised_cosine_profile, seek_plant, simulate_seek
 
-__all__ = ["Drive", "SeekSpec", "Prediction", "draw_drives", "predict"]
+__all__ = ["Drive", "SeekSpec", "Prediction", "draw_drives", "weight_for", "predict"]
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +189,29 @@ def draw_drives(n: int, seed: int, cfg: DesignConfig | None = None, *,
     return out
 
 
+def weight_for(drive: Drive, cfg: DesignConfig | None = None, *, seek: SeekSpec | None = None,
+               fmt: BoardFormat = DEFAULT_BOARD) -> control.TransferFunction:
+    """W(s) as the bench fits it for this drive: L_min from its harmonics (the exact
+    disturbance, as a perfect estimate) and the seek reference, then the weight fit.
+
+    Raises
+    ------
+    DesignError
+        The fit fails (see :func:`design.pipeline.weight_from_disturbance`).
+    """
+    cfg = cfg or DesignConfig.default()
+    seek = seek or SeekSpec()
+    rate = fmt.loop_rate_hz
+    h = drive.harmonics
+    profile = raised_cosine_profile(seek.tracks, seek.track_pitch_m, seek.peak_velocity_m_s,
+                                    rate)
+    ref_amp = reference_amplitude(profile, rate, h.frequency_hz,
+                                  max(seek.window_s, profile.size / rate))
+    return weight_from_disturbance(cfg, h.frequency_hz, h.amplitude_m_s, ref_amp,
+                                   profile_m_s=profile, rate_hz=rate,
+                                   window_s=profile.size / rate + seek.arrival_s)
+
+
 def predict(drive: Drive, cfg: DesignConfig | None = None, *, seek: SeekSpec | None = None,
             fmt: BoardFormat = DEFAULT_BOARD, k_c_error: float = 0.0) -> Prediction:
     """Design for one drive and predict its seek test (see the module docstring).
@@ -211,12 +235,8 @@ def predict(drive: Drive, cfg: DesignConfig | None = None, *, seek: SeekSpec | N
     h = drive.harmonics
     profile = raised_cosine_profile(seek.tracks, seek.track_pitch_m, seek.peak_velocity_m_s,
                                     rate)
-    ref_amp = reference_amplitude(profile, rate, h.frequency_hz,
-                                  max(seek.window_s, profile.size / rate))
     try:
-        weight = weight_from_disturbance(cfg, h.frequency_hz, h.amplitude_m_s, ref_amp,
-                                         profile_m_s=profile, rate_hz=rate,
-                                         window_s=profile.size / rate + seek.arrival_s)
+        weight = weight_for(drive, cfg, seek=seek, fmt=fmt)
         design = run_design(cfg, weight=weight, k_c=k_c, fmt=fmt)
     except DesignError as exc:
         out.error = str(exc)

@@ -52,3 +52,23 @@ def test_a_requirement_no_low_order_weight_reaches_is_refused():
     req = minimum_loop_gain([1.0, 2.0], [1.0, 1.0], V_EMX)  # 3000 x gain at 1 Hz
     with pytest.raises(DesignError, match="no weight"):
         fit_weight(req, max_order=2)
+
+
+def test_the_fit_keeps_its_roots_apart_so_the_controller_is_realizable():
+    # drive 9 of the seed-1 population (3600 rpm, 6.2 mm/s at the fundamental): unconstrained,
+    # the fit let three poles meet near 250 rad/s and the controller inherited a near-double
+    # pole at z = 0.99957 that no order of Q2.29 sections held within 1 % of ||W S||
+    from design import DesignConfig
+    from design.pipeline import run_design
+    from design.population import draw_drives, weight_for
+
+    cfg = DesignConfig.default()
+    drive = draw_drives(10, 1, cfg)[9]
+    weight = weight_for(drive, cfg)
+    # the controller carries W's poles: the fit's real ones (a harmonic peak's pair is lightly
+    # damped, zeta < 0.9) stay a factor 1.5 apart
+    poles = control.poles(weight)
+    base = np.sort(np.abs(poles[-poles.real > 0.9 * np.abs(poles)]))
+    assert base.size >= 2 and np.all(base[1:] / base[:-1] >= 1.5 * (1 - 1e-6)), base
+    result = run_design(cfg, weight=weight, k_c=drive.gain)
+    assert result.ws_quantized == pytest.approx(result.ws_float, rel=0.01)
