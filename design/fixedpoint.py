@@ -15,12 +15,13 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal as sig
 
 import boardspec
+import boardspec.controller
 from design.errors import DesignError
 
 log = logging.getLogger(__name__)
@@ -46,9 +47,10 @@ class BoardFormat(boardspec.BoardFormat):
 DEFAULT_BOARD = BoardFormat()
 
 
-@dataclass
-class QuantizedController:
-    """A controller in the board's integer format.
+class QuantizedController(boardspec.controller.FixedPointController):
+    """A controller in the board's integer format (the one model,
+    :class:`boardspec.controller.FixedPointController`) with what the design computes from
+    it, raising :class:`FixedPointError`.
 
     Attributes
     ----------
@@ -62,43 +64,7 @@ class QuantizedController:
         The board the integers are for.
     """
 
-    sections: np.ndarray
-    shifts: np.ndarray
-    gain: int
-    fmt: BoardFormat = field(default_factory=BoardFormat)
-
-    def __post_init__(self) -> None:
-        self.sections = np.asarray(self.sections, dtype=np.int64).reshape(-1, 5)
-        self.shifts = np.asarray(self.shifts, dtype=np.int64).reshape(-1)
-        self.gain = int(self.gain)
-        f = self.fmt
-        lo, hi = -(1 << (f.coef_bits - 1)), (1 << (f.coef_bits - 1)) - 1
-        if self.sections.shape[0] != self.shifts.shape[0]:
-            raise FixedPointError("sections and shifts differ in count")
-        if not 1 <= self.sections.shape[0] <= f.max_sections:
-            raise FixedPointError(
-                f"{self.sections.shape[0]} sections; the board runs 1..{f.max_sections}")
-        if self.sections.min() < lo or self.sections.max() > hi:
-            raise FixedPointError(f"a coefficient overflows the {f.coef_bits}-bit word")
-        if self.shifts.min() < f.shift_min or self.shifts.max() > f.shift_max:
-            raise FixedPointError(f"a section shift is outside {f.shift_min}..{f.shift_max}")
-        if not -(1 << 31) <= self.gain < (1 << 31):
-            raise FixedPointError("the gain register overflows its 32-bit word")
-
-    @property
-    def n_sections(self) -> int:
-        return int(self.sections.shape[0])
-
-    def sos_code(self) -> np.ndarray:
-        """Exact float SOS of ``C_code(z)`` (scipy layout), shifts and gain folded in."""
-        f = self.fmt
-        c = self.sections.astype(float) / f.one
-        sos = np.zeros((self.n_sections, 6))
-        sos[:, 0:3] = c[:, 0:3] * np.ldexp(1.0, self.shifts.astype(int))[:, None]
-        sos[:, 3] = 1.0
-        sos[:, 4:6] = c[:, 3:5]
-        sos[0, 0:3] *= self.gain / float(1 << f.gain_frac)
-        return sos
+    error = FixedPointError
 
     def sos_phys(self) -> np.ndarray:
         """Float SOS of ``C_phys(z)`` in V per m/s."""
@@ -279,6 +245,12 @@ def _realize_ordered(sos: np.ndarray, k_code: float, fmt: BoardFormat, input_pea
         scaled[i, 0:3] *= prev / m
         prev = m
     register = k_code * peaks[-1]
+    if register < 0:
+        # a section with a zero outside the unit circle (harmless far above the crossover)
+        # turns the zpk gain negative: the sign goes into the first numerator, so the gain
+        # register stays positive, which the bench's interlock requires of every controller
+        scaled[0, 0:3] *= -1.0
+        register = -register
     # use the word's headroom: lift every section's signal by 2^h so that an error of
     # input_peak_lsb still fits (worst case, l1 gains) with one bit to spare
     _, l1 = _prefix_gains(scaled, n_imp)

@@ -98,7 +98,7 @@ def controller_tf(controller: FixedPointController, scenario: Scenario | None = 
     import control
 
     sc = scenario or Scenario.default()
-    sos = controller.float_sos()
+    sos = controller.sos_code()
     num, den = np.array([1.0]), np.array([1.0])
     for row in sos:
         num = np.polymul(num, row[0:3])

@@ -28,7 +28,7 @@ def collect(board) -> dict:
             "controller": {"source": running.source, "ecu_page": running.ecu_page,
                            "crc32": running.crc32, "loop_rate_hz": running.loop_rate_hz,
                            "sections": c.sections.tolist(), "shifts": c.shifts.tolist(),
-                           "gain": c.gain, "float_sos": c.float_sos().tolist()}}
+                           "gain": c.gain, "float_sos": c.sos_code().tolist()}}
 
 
 def run(args: argparse.Namespace) -> int:

@@ -46,6 +46,21 @@ def test_quantized_response_follows_the_float_design(paper_realization):
     assert r.controller.n_sections == 2
 
 
+def test_a_zero_outside_the_unit_circle_keeps_the_gain_register_positive():
+    # the paper's controller times (1 - s / w0) / (1 + s / w0), w0 = 2 pi 37 kHz: a zero in
+    # the right half plane far above the crossover makes the zpk gain of its section negative
+    w0 = 2 * np.pi * 37e3
+    c = PAPER_C * control.tf([-1 / w0, 1], [1 / w0, 1])
+    d = tustin(c, FMT.loop_rate_hz, prewarp_hz=600.0)
+    assert d.gain < 0 and np.any(np.abs(d.zeros) > 1)
+    q = realize(d.zeros, d.poles, d.gain, FMT).controller
+    assert q.gain > 0
+    w = 2 * np.pi * np.geomspace(1.0, 200e3, 400) / FMT.loop_rate_hz
+    _, h_float = sig.freqz_zpk(d.zeros, d.poles, d.gain, worN=w)
+    _, h_q = sig.sosfreqz(q.sos_phys(), worN=w)
+    assert np.max(np.abs(h_q / h_float - 1.0)) < 1e-3   # the sign went into a numerator
+
+
 def _rounding_bound(q: QuantizedController) -> float:
     """Independent bound on |integer - exact| at the DAC, in DAC LSB: 1/2 LSB at the output
     plus each section's output rounding (<= 2^-17 LSB, plus 2^-45 for a negative shift's

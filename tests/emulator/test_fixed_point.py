@@ -70,11 +70,11 @@ def test_fixed_point_agrees_with_float_within_the_quantization_bound(scenario):
     cap = drive.run(100000, "inject", injection_hz=700.0, injection_m_s=5e-3)
     c = drive.controller
     e_lsb = board_error(cap) / 2.0**16
-    exact = signal.sosfilt(c.float_sos(), e_lsb)
+    exact = signal.sosfilt(c.sos_code(), e_lsb)
     diff = cap.codes["dac"] - exact
     # noise from each section's output rounding to the DAC: that section's poles, the
     # following sections and the gain register
-    sos = c.float_sos()
+    sos = c.sos_code()
     impulse = np.zeros(200000)
     impulse[0] = 1.0
     l1, l2sq = 0.0, 0.0
