@@ -56,9 +56,12 @@ def test_each_package_imports_only_what_its_arrows_allow(package):
 
 
 def test_the_board_format_leaf_needs_only_the_standard_library():
+    # the format and the identity: the standard library; the controller's integers: numpy too
+    extra = {"__init__.py": set(), "controller.py": {"numpy", "boardspec"}}
     for path in (ROOT / "boardspec").rglob("*.py"):
         for name in _all_imports(path):
-            assert name in sys.stdlib_module_names or name == "__future__", (path, name)
+            assert (name in sys.stdlib_module_names or name == "__future__"
+                    or name in extra.get(path.name, set())), (path, name)
 
 
 
