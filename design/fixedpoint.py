@@ -12,6 +12,7 @@ LSB). Internal signals are integers with ``signal_frac`` fractional bits, in v_m
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -106,6 +107,9 @@ class Realization:
         ``log2(gain_limit / |gain|)``.
     max_coef_error : float
         Largest absolute coefficient rounding error (after shifts), dimensionless.
+    pairing : str
+        How roots were grouped into sections: ``"nearest"`` (scipy's) or ``"separated"``
+        (:func:`separated_sos`).
     """
 
     controller: QuantizedController
@@ -116,6 +120,7 @@ class Realization:
     coef_margin_bits: float
     gain_margin_bits: float
     max_coef_error: float
+    pairing: str = "nearest"
 
     @property
     def margin_bits(self) -> float:
@@ -153,6 +158,50 @@ def _impulse_length(p: np.ndarray) -> int:
     if r == 0.0:
         return 16
     return int(min(2_000_000, max(64, np.ceil(np.log(1e-9) / np.log(r)))))
+
+
+def _root_groups(r: np.ndarray) -> list[np.ndarray]:
+    """Complex pairs as they are; the real roots nearest z = 1 each beside the farthest."""
+    tol = 1e-12
+    groups = [np.array([x, np.conj(x)]) for x in r if x.imag > tol * max(abs(x), 1.0)]
+    real = sorted((float(x.real) for x in r if abs(x.imag) <= tol * max(abs(x), 1.0)),
+                  key=lambda x: abs(1.0 - x))
+    while len(real) >= 2:
+        groups.append(np.array([real.pop(0), real.pop(-1)], dtype=complex))
+    if real:
+        groups.append(np.array(real, dtype=complex))
+    return groups
+
+
+def separated_sos(z: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Second-order sections (gain 1) in which no two real roots near z = 1 share a section.
+
+    scipy's nearest pairing puts a real pole beside the real pole nearest it; at 500 kHz two
+    poles within 1e-3 of z = 1 then share a section whose ``A(1) = (1 - p1)(1 - p2)`` is a few
+    coefficient LSBs, and rounding moves the section's low-frequency gain by percent. Here
+    the real poles (and the real zeros) are grouped nearest-to-1 with farthest-from-1, so
+    each near-1 root's section has ``A(1)`` of order ``(1 - p1)`` and rounding moves it by parts
+    per million; complex pairs stay together, and each group of zeros goes to the group of
+    poles it is nearest to (the groups nearest the unit circle served first).
+    """
+    pg, zg = _root_groups(np.asarray(p, dtype=complex)), _root_groups(np.asarray(z, dtype=complex))
+    while len(zg) < len(pg):
+        zg.append(np.zeros(0, dtype=complex))
+    order = sorted(range(len(pg)), key=lambda i: -float(np.max(np.abs(pg[i]))))
+    free = list(range(len(zg)))
+    rows = []
+    def dist(zeros: np.ndarray, poles: np.ndarray) -> float:
+        return float(np.min(np.abs(zeros[:, None] - poles[None, :]))) if zeros.size else math.inf
+
+    for i in order:
+        j = min(free, key=lambda j, i=i: dist(zg[j], pg[i]))
+        free.remove(j)
+        b = np.real(np.poly(zg[j])) if zg[j].size else np.array([1.0])
+        a = np.real(np.poly(pg[i]))
+        rows.append(np.concatenate([np.pad(b, (0, 3 - b.size)), np.pad(a, (0, 3 - a.size))]))
+    if free and any(zg[j].size for j in free):
+        raise FixedPointError("more zeros than poles: the controller is not proper")
+    return np.asarray(rows)
 
 
 def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_BOARD,
@@ -214,14 +263,19 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         raise FixedPointError(f"controller gain {k!r} is zero or not finite")
     n_imp = _impulse_length(p)
     k_code = k * fmt.code_per_phys
-    base = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    bases = {"nearest": sig.zpk2sos(z, p, 1.0, pairing="nearest")}
+    sep = separated_sos(z, p)
+    if sep.shape != bases["nearest"].shape or not np.allclose(sep, bases["nearest"]):
+        bases["separated"] = sep
     candidates, errors = [], []
-    for order in itertools.permutations(range(base.shape[0])):
-        try:
-            candidates.append(_realize_ordered(base[list(order)], k_code, fmt,
-                                               float(input_peak_lsb), n_imp))
-        except FixedPointError as exc:
-            errors.append(exc)
+    for pairing, base in bases.items():
+        for order in itertools.permutations(range(base.shape[0])):
+            try:
+                real = _realize_ordered(base[list(order)], k_code, fmt, float(input_peak_lsb),
+                                        n_imp)
+                candidates.append(dataclasses.replace(real, pairing=pairing))
+            except FixedPointError as exc:
+                errors.append(exc)
     if not candidates:
         raise errors[0]
     if len(candidates) > 1:

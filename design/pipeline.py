@@ -247,7 +247,12 @@ def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float, ch
     for k in range(4):
         candidates = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k,
                              all_orders=True)
-        for real in candidates[:6]:  # the best six of the search's short measure
+        # the best six of the search's short measure for each pairing of the roots (the
+        # separated one keeps near-1 roots apart, which the coefficients' rounding needs)
+        ranked = list(enumerate(candidates))
+        tries = ([ic for ic in ranked if ic[1].pairing == "nearest"][:6]
+                 + [ic for ic in ranked if ic[1].pairing != "nearest"][:6])
+        for _, real in sorted(tries, key=lambda ic: ic[0]):
             arith = arithmetic_fidelity(real.controller)
             if arith > max_arith:
                 continue

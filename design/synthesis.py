@@ -73,6 +73,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 import scipy.linalg as sla
+import scipy.signal
 
 from design.config import SynthesisOptions
 from design.errors import DesignError, InfeasibleError, SynthesisFailure, VerificationError
@@ -313,6 +314,71 @@ def condition_controller(controller: control.StateSpace, f_max_hz: float
              A.shape[0] - k, f_max_hz, f_max_hz)
     slow = control.ss(A11, B1, C1, D2)
     return slow * control.ss([[-w_max]], [[w_max]], [[1.0]], [[0.0]])
+
+
+#: A controller pole or zero pair damped more than this is made a real (critically damped)
+#: pair: see :func:`realify_pairs`.
+NEAR_REAL_ZETA = 0.9
+
+
+def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZETA
+                  ) -> control.StateSpace:
+    """Complex pole and zero pairs damped more than ``zeta_min`` made critically damped.
+
+    ``s^2 + 2 zeta w s + w^2`` becomes ``(s + w)^2``: the same natural frequency and DC value,
+    at most ``(1 - zeta) / zeta`` (11 % at zeta = 0.9) off at ``w`` and less elsewhere. A
+    near-real complex pair near z = 1 at 500 kHz cannot be held by 32-bit second-order
+    sections: its section's value at z = 1 is a few tens of coefficient LSBs, so rounding
+    moves the controller's low-frequency gain by percent. Two real roots can each go into
+    their own section beside a distant partner (:func:`design.fixedpoint.realize`), where
+    rounding moves them by parts per million. The result is analysed, certified and verified
+    like any other controller, so what the change costs shows in its gamma. Controllers
+    without such pairs are returned unchanged.
+    """
+    A = np.asarray(controller.A, dtype=float)
+    if A.shape[0] == 0:
+        return controller
+    poles = np.linalg.eigvals(A)
+    zeros = np.asarray(control.zeros(controller), dtype=complex)
+    zeros = zeros[np.isfinite(zeros)]
+
+    def near_real(r: np.ndarray) -> np.ndarray:
+        return (r.imag > 0) & (-r.real >= zeta_min * np.abs(r))
+
+    if not (near_real(poles).any() or near_real(zeros).any()):
+        return controller
+
+    def realify(r: np.ndarray) -> np.ndarray:
+        out = [x for x in r if not near_real(np.array([x]))[0]
+               and not near_real(np.array([np.conj(x)]))[0]]
+        for x in r[near_real(r)]:
+            out += [-abs(x), -abs(x)]
+        return np.asarray(out, dtype=complex)
+
+    new_p, new_z = realify(poles), realify(zeros)
+    # the zpk gain, read at a frequency away from every root (the geometric mean of their
+    # magnitudes); kept, it keeps the DC value, as (s + w)^2 has the constant term w^2
+    s0 = 1j * float(np.exp(np.mean(np.log(np.abs(np.concatenate([poles, zeros]))
+                                          + 1e-300))))
+    h0 = complex(np.squeeze(controller(s0)))
+    k = (h0 * np.prod(s0 - poles) / np.prod(s0 - zeros)).real
+    log.info("controller: %d near-real pole pair(s) and %d zero pair(s) (zeta >= %.2f) made "
+             "real", int(near_real(poles).sum()), int(near_real(zeros).sum()), zeta_min)
+    return _cascade(new_z, new_p, k)
+
+
+def _cascade(zeros: np.ndarray, poles: np.ndarray, k: float) -> control.StateSpace:
+    """A well-conditioned state space of ``k prod(s - z) / prod(s - p)``: a series of first-
+    and second-order real sections (scipy's minimal pairing), each
+    in balanced form, instead of the ill-conditioned polynomial coefficients."""
+    sos = scipy.signal.zpk2sos(zeros, poles, 1.0, pairing="minimal", analog=True)
+    sys = control.ss([], [], [], [[float(k)]])
+    for row in sos:
+        b, a = np.trim_zeros(row[:3], "f"), np.trim_zeros(row[3:], "f")
+        sys = control.series(sys, control.ss(control.tf(b, a)))
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    Ab, (scale, _) = sla.matrix_balance(A, permute=False, separate=True)
+    return control.ss(Ab, B / scale[:, None], C * scale[None, :], D)
 
 
 def reduce_order(controller: control.StateSpace, order: int) -> control.StateSpace:
@@ -583,6 +649,7 @@ class _Search:
         K = recover_controller(plant, sol)
         C = condition_controller(self.problem.to_si(K), self.rolloff_hz)
         C = reduce_order(C, self.max_order)
+        C = realify_pairs(C)
         loop = closed_loop(plant, self.problem.from_si(C), self.problem.n_perf,
                            self.problem.m)
         try:

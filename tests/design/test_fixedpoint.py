@@ -153,3 +153,28 @@ def test_bad_controllers_are_refused(poles, message):
 def test_unknown_identification_key_is_named():
     with pytest.raises(FixedPointError, match="coeff_frac"):
         BoardFormat.from_dict({"coeff_frac": 29})
+
+
+def test_separated_pairing_keeps_near_one_real_roots_apart_and_their_rounding_small():
+    # two real poles within 4e-4 of z = 1 (tens of Hz at 500 kHz) and real zeros beside them:
+    # nearest pairing puts them in one section, whose A(1) = 1.3e-7 is 70 coefficient LSBs
+    from design.fixedpoint import separated_sos
+
+    p = np.array([0.99967, 0.99961, 0.95, 0.90, 0.60, 0.85])
+    z = np.array([0.99985, 0.99975, 0.97, 0.93, -0.99, 0.80])
+    sep = separated_sos(z, p)
+    for row in sep:
+        near = np.abs(1 - np.roots(row[3:])) < 5e-4   # below ~40 Hz
+        assert near.sum() <= 1, row
+    w = 2 * np.pi * np.geomspace(0.1, 200e3, 500) / FMT.loop_rate_hz
+    _, h = sig.freqz_zpk(z, p, 1.0, worN=w)
+    _, h_sep = sig.sosfreqz(sep, worN=w)
+    assert np.max(np.abs(h_sep / h - 1)) < 1e-9                # the same controller
+
+    def rounded_dc_error(sos):
+        q = sos.copy()
+        q[:, 4:6] = np.round(q[:, 4:6] * FMT.one) / FMT.one     # the denominators' rounding
+        return abs(np.prod(np.sum(sos[:, 3:], axis=1)) / np.prod(np.sum(q[:, 3:], axis=1)) - 1)
+
+    nearest = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    assert rounded_dc_error(sep) < 1e-4 < 1e-3 < rounded_dc_error(nearest)

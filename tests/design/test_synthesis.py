@@ -188,3 +188,24 @@ def test_weight_floor_is_w_at_dc(cfg):
 def test_unstable_weight_is_refused(cfg):
     with pytest.raises(DesignError, match="stable"):
         synthesize(cfg.plant, control.tf([1.0], [1.0, -10.0]), cfg.synthesis)
+
+
+def test_near_real_pairs_become_critically_damped_with_the_dc_gain_kept():
+    import importlib
+
+    synthesis = importlib.import_module("design.synthesis")
+    z = np.array([-75 + 30j, -75 - 30j, -1000.0])                # zeta 0.93
+    p = np.array([-200 + 50j, -200 - 50j, -5.0, -3000.0, -2e5])  # zeta 0.97
+    c = control.ss(control.zpk(z, p, 1e8))
+    r = synthesis.realify_pairs(c)
+    assert np.allclose(np.sort(np.linalg.eigvals(r.A).real),
+                       np.sort([-2e5, -3000, -abs(p[0]), -abs(p[0]), -5.0]), rtol=1e-6)
+    assert np.max(np.abs(np.imag(np.linalg.eigvals(r.A)))) < 1e-6
+    w = np.geomspace(1e-2, 1e6, 300)
+    ratio = np.abs(r(1j * w) / c(1j * w))
+    assert abs(ratio[0] - 1) < 1e-7
+    zeta = 75 / abs(z[0])
+    assert np.max(np.abs(ratio - 1)) < (1 - zeta) / zeta
+    # a controller without such pairs is returned as it is
+    plain = control.ss(control.zpk([-1000.0], [-200 + 300j, -200 - 300j, -5.0], 1e6))
+    assert synthesis.realify_pairs(plain) is plain
