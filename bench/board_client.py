@@ -167,6 +167,9 @@ class BoardClient:
         self.master = master
         self.capture_timeout_s = capture_timeout_s
         self._identity: BoardIdentity | None = None
+        #: the board time last seen, s: the board_time register at identification, then the
+        #: end of each capture (None before); recordings are stamped with it
+        self.board_time_s: float | None = None
 
     # -- reading -----------------------------------------------------------------------------
     def read_volatile(self, name: str) -> Any:
@@ -190,6 +193,7 @@ class BoardClient:
         """The board's identification (:func:`read_identity`), read once for the connection."""
         if self._identity is None:
             self._identity = read_identity(self.master.read)
+            self.board_time_s = float(self.read_volatile("board_time"))
         return self._identity
 
     def status(self) -> dict[str, Any]:
@@ -395,6 +399,7 @@ class BoardClient:
             raise LinkError(f"board recorded {valid} samples, {samples} were asked for")
         rate = float(m.read("capture_rate"))
         t0 = float(m.read("capture_time"))
+        self.board_time_s = t0 + samples * decimation / ident.loop_rate_hz
         from protocol.memory_map import BOARD_MAP
 
         buf = BOARD_MAP.item("capture_buffer")

@@ -10,7 +10,6 @@ of the connection, so the board's identification is read once; :class:`Recording
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from pathlib import Path
@@ -72,6 +71,14 @@ class RecordingPlug(Plug):
         then, so that it can name what earlier plugs opened).
     attachments : sequence of pathlib.Path
         Files attached (as JSON) when the plug is torn down, those that exist then.
+    board_time : callable, optional
+        ``board_time() -> float``: the board time the bench last saw, s (the link plug's
+        :attr:`bench.board_client.BoardClient.board_time_s`); events on ``/log`` are stamped
+        with it, the recording's one time base (:mod:`bench.recording`). Default: the latest
+        time already in the recording.
+    layout : bool
+        Write a Foxglove layout of the recording's captures beside it
+        (:data:`bench.recording.LAYOUT_FILE`) when the plug is torn down.
 
     Attributes
     ----------
@@ -80,10 +87,15 @@ class RecordingPlug(Plug):
     """
 
     def __init__(self, path: Path, metadata: Callable[[], Mapping[str, Mapping[str, Any]]],
-                 attachments: Sequence[Path] = ()) -> None:
+                 attachments: Sequence[Path] = (),
+                 board_time: Callable[[], float | None] | None = None,
+                 layout: bool = True) -> None:
         self.path = Path(path)
         self._metadata = metadata
         self._attachments = tuple(attachments)
+        self._board_time = board_time
+        self._layout = layout
+        self._pending: list[str] = []
         self.recording: Any = None
 
     def setup(self) -> None:
@@ -95,20 +107,42 @@ class RecordingPlug(Plug):
             self.recording.add_metadata(name, dict(data))
 
     def log_event(self, kind: str, message: str, _data: Any) -> None:
-        """An ``on_event`` hook: the event on the recording's log channel."""
-        if self.recording is not None:
-            self.recording.add_log(f"[{kind}] {message}", time_s=time.time())
+        """An ``on_event`` hook: the event on the recording's log channel, at the board time
+        the bench last saw (never earlier than what the recording already holds)."""
+        rec = self.recording
+        if rec is None:
+            return
+        self._pending.append(f"[{kind}] {message}")
+        t = self._board_time() if self._board_time is not None else rec.latest_time_s
+        if t is not None:     # events before the board's clock is known wait for it
+            self._flush(max(float(t), rec.latest_time_s))
+
+    def _flush(self, time_s: float) -> None:
+        for message in self._pending:
+            self.recording.add_log(message, time_s=time_s)
+        self._pending.clear()
 
     def teardown(self) -> None:
         """Attach the run's files and move the recording into place."""
+        if self.recording is not None and self._pending:
+            self._flush(self.recording.latest_time_s)
         rec, self.recording = self.recording, None
         if rec is None:
             return
         try:
             for path in self._attachments:
                 if path.is_file():
-                    rec.add_attachment(path.name, path.read_bytes(), "application/json")
+                    rec.add_attachment(path.name, path.read_bytes(), _media_type(path))
         except BaseException:
             rec.abort()
             raise
         rec.close()
+        if self._layout:
+            from bench.recording import LAYOUT_FILE, write_layout
+
+            write_layout(self.path.with_name(LAYOUT_FILE), rec.captures)
+
+
+def _media_type(path: Path) -> str:
+    return {".json": "application/json", ".mat": "application/x-matlab-data"}.get(
+        path.suffix.lower(), "application/octet-stream")

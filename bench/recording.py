@@ -6,21 +6,34 @@ Layout of a file written by :class:`Recording` (docs/emulator.md has the full ta
 ``/<capture>/raw/<channel>``
     One topic per code channel (``vm``, ``uf``, ``vr``, ``inj``, ``dac``). Each message is
     one batch of about 1 ms of consecutive samples as little-endian integers of the channel's
-    ``dtype`` (schema ``fineseek.RawCodes``, message encoding ``fineseek.raw``); the message
-    ``log_time`` is the time of the batch's first sample and ``sequence`` its first sample
-    index. The channel metadata carries ``dtype``, ``lsb``, ``unit``, ``rate_hz``,
-    ``n_samples`` and ``start_s``.
+    ``dtype`` (schema ``fineseek.RawCodes`` with schema encoding ``x-fineseek.text``: its data
+    is a plain-text description of the layout; message encoding ``x-fineseek.raw``, custom
+    encodings carry the ``x-`` prefix the MCAP registry asks for); the message ``log_time`` is
+    the time of the batch's first sample and ``sequence`` its first sample index. The channel
+    metadata carries ``dtype``, ``lsb``, ``unit``, ``rate_hz``, ``n_samples`` and ``start_s``.
 ``/<capture>/plot``
     JSON messages (schema ``fineseek.CapturePlot``, jsonschema) of block means at about
     ``plot_rate_hz``: ``vm_mm_s``, ``uf_mv``, ``vr_mm_s``, ``inj_mm_s``. Lossy; for the eye.
 ``/log``
     JSON messages in Foxglove's ``foxglove.Log`` schema (calibration and flash events).
 Metadata records
-    ``fineseek`` (software version), ``capture/<capture>`` (rate, start, mode, run
-    parameters, truth harmonics as JSON), ``scaling/<capture>`` (LSB and unit per channel),
-    ``scenario`` (the scenario as TOML) and whatever :meth:`Recording.add_metadata` adds.
+    ``fineseek`` (software version), ``time_base`` (below), ``capture/<capture>`` (rate,
+    start, mode, run parameters, truth harmonics as JSON), ``scaling/<capture>`` (LSB and unit
+    per channel), ``scenario`` (the scenario as TOML) and whatever
+    :meth:`Recording.add_metadata` adds.
 Attachments
-    As added (each carries the MCAP CRC-32).
+    As added (each carries the MCAP CRC-32); ``create_time`` is wall-clock time.
+
+Time base. Every message's ``log_time`` and ``publish_time`` (and every attachment's
+``log_time``) is **board time**: seconds since the board started, as its ``capture_time`` and
+``board_time`` registers count, in nanoseconds. A capture's samples sit at
+``start_s + i / rate_hz``; an event on ``/log`` at the board time the bench last saw when it
+happened (the ``board_time`` register at identification, then the end of the latest capture),
+so on one timeline each event follows the capture it came after. The wall clock is in the
+``time_base`` metadata record: ``wall_clock_start_utc`` and ``wall_clock_start_unix_s`` (when
+the recording was created) and ``board_time_syncs`` (pairs of board time and wall-clock Unix
+time the bench observed together). An emulated board with ``--fast`` runs its clock faster
+than the wall's, which is why the two are not mixed on one axis.
 
 Files are written to a temporary name in the destination folder and renamed into place when
 the recording closes without error, so a crash never leaves a half-written file.
@@ -45,7 +58,13 @@ from bench.units import MM_PER_M, MV_PER_V
 log = logging.getLogger(__name__)
 
 RAW_SCHEMA = "fineseek.RawCodes"
-RAW_ENCODING = "fineseek.raw"
+#: message encoding of the raw channels (custom: the ``x-`` prefix of the MCAP registry)
+RAW_ENCODING = "x-fineseek.raw"
+#: schema encoding of ``fineseek.RawCodes``: its data is a UTF-8 text description
+RAW_SCHEMA_ENCODING = "x-fineseek.text"
+#: what every ``log_time`` in a recording is (the ``time_base`` metadata record)
+TIME_BASE = ("board time: seconds since the board started (its capture_time and board_time "
+             "registers), as nanoseconds in log_time and publish_time")
 RAW_SCHEMA_TEXT = (b"Consecutive samples of one converter channel as little-endian integers of the "
                    b"channel metadata's numpy dtype; SI value = code * lsb (channel metadata).")
 PLOT_SCHEMA = "fineseek.CapturePlot"
@@ -109,10 +128,13 @@ class Recording:
         self._writer.start(profile="", library=f"fineseek {software_version()}")
         self._schemas: dict[str, int] = {}
         self._log_channel: int | None = None
-        self._captures: set[str] = set()
+        self._captures: list[str] = []
         self._closed = False
+        self._wall_start_s = time.time()
+        self._syncs: list[tuple[float, float]] = []
+        self._last_ns = 0
         self._writer.add_metadata("fineseek", {"software_version": software_version(),
-                                               "created_unix_s": f"{time.time():.3f}"})
+                                               "created_unix_s": f"{self._wall_start_s:.3f}"})
 
     # -- context manager --------------------------------------------------------------------
     def __enter__(self) -> Recording:
@@ -130,6 +152,7 @@ class Recording:
             return self.path
         self._closed = True
         try:
+            self._writer.add_metadata("time_base", self._time_base())
             self._writer.finish()
             self._file.commit()
         except OSError as exc:
@@ -144,6 +167,39 @@ class Recording:
             self._closed = True
             self._file.discard()
 
+    # -- time base --------------------------------------------------------------------------
+    @property
+    def captures(self) -> list[str]:
+        """Names of the captures written so far, in order."""
+        return list(self._captures)
+
+    @property
+    def latest_time_s(self) -> float:
+        """The latest board time written to the file so far, s."""
+        return self._last_ns / 1e9
+
+    def note_board_time(self, board_time_s: float, wall_time_s: float | None = None) -> None:
+        """Record that the board's clock read ``board_time_s`` at wall-clock ``wall_time_s``
+        (Unix seconds, default now): the ``board_time_syncs`` of the ``time_base`` record."""
+        self._syncs.append((float(board_time_s), time.time() if wall_time_s is None
+                            else float(wall_time_s)))
+
+    def _time_base(self) -> dict[str, str]:
+        from datetime import UTC, datetime
+
+        start = datetime.fromtimestamp(self._wall_start_s, UTC)
+        return {"log_time": TIME_BASE,
+                "wall_clock_start_utc": start.isoformat(timespec="milliseconds")
+                .replace("+00:00", "Z"),
+                "wall_clock_start_unix_s": f"{self._wall_start_s:.6f}",
+                "board_time_syncs": json.dumps([{"board_time_s": b, "wall_clock_unix_s": w}
+                                                for b, w in self._syncs])}
+
+    def _stamp(self, seconds: float) -> int:
+        t = _ns(seconds)
+        self._last_ns = max(self._last_ns, t)
+        return t
+
     # -- records ----------------------------------------------------------------------------
     def _schema(self, name: str, encoding: str, data: bytes) -> int:
         if name not in self._schemas:
@@ -157,19 +213,22 @@ class Recording:
 
     def add_attachment(self, name: str, data: bytes, media_type: str = "application/octet-stream",
                        time_s: float | None = None) -> None:
-        """Attach a file (e.g. the coefficient image, design results); MCAP adds a CRC-32."""
-        t = _ns(time.time() if time_s is None else time_s)
-        self._writer.add_attachment(create_time=t, log_time=t, name=name,
+        """Attach a file (e.g. the coefficient image, design results); MCAP adds a CRC-32.
+
+        ``time_s`` is its ``log_time`` in board time (s; default: the latest time written so
+        far); ``create_time`` is the wall clock."""
+        t = self._last_ns if time_s is None else self._stamp(time_s)
+        self._writer.add_attachment(create_time=_ns(time.time()), log_time=t, name=name,
                                     media_type=media_type, data=bytes(data))
 
-    def add_log(self, message: str, level: int = logging.INFO, time_s: float = 0.0,
+    def add_log(self, message: str, level: int = logging.INFO, time_s: float | None = None,
                 name: str = "fineseek") -> None:
-        """An event on the ``/log`` channel (Foxglove's Log schema); ``time_s`` is the
-        board's virtual or wall time of the event (s)."""
+        """An event on the ``/log`` channel (Foxglove's Log schema); ``time_s`` is the board
+        time of the event (s; default: the latest time written so far)."""
         if self._log_channel is None:
             schema = self._schema(LOG_SCHEMA, "jsonschema", json.dumps(_LOG_JSON_SCHEMA).encode())
             self._log_channel = self._writer.register_channel("/log", "json", schema)
-        t = _ns(time_s)
+        t = self._last_ns if time_s is None else self._stamp(time_s)
         body = {"timestamp": {"sec": t // 10**9, "nsec": t % 10**9},
                 "level": _LOG_LEVELS.get(level, 2), "message": str(message), "name": name,
                 "file": "", "line": 0}
@@ -194,12 +253,12 @@ class Recording:
             raise RecordingError(f"capture name {name!r} must be non-empty without '/'")
         if name in self._captures:
             raise RecordingError(f"capture {name!r} is already in {self.path}")
-        self._captures.add(name)
+        self._captures.append(name)
         rate = float(capture.rate_hz)
         start_s = float(capture.start_s)
         n = len(capture.codes["vm"])
         batch = max(1, round(self.batch_s * rate))
-        raw_schema = self._schema(RAW_SCHEMA, "", RAW_SCHEMA_TEXT)
+        raw_schema = self._schema(RAW_SCHEMA, RAW_SCHEMA_ENCODING, RAW_SCHEMA_TEXT)
         for channel, codes in capture.codes.items():
             codes = np.asarray(codes)
             dtype = codes.dtype.newbyteorder("<")
@@ -210,10 +269,11 @@ class Recording:
                                                 raw_schema, meta)
             data = codes.astype(dtype, copy=False)
             for first in range(0, n, batch):
-                t = _ns(start_s + first / rate)
+                t = self._stamp(start_s + first / rate)
                 self._writer.add_message(cid, log_time=t, publish_time=t, sequence=first,
                                          data=data[first:first + batch].tobytes())
         self._add_plot(capture, name, rate, start_s, n)
+        self._stamp(start_s + n / rate)          # what follows the capture comes after it
         meta = {"rate_hz": rate, "start_s": start_s, "n_samples": n,
                 "mode": getattr(capture, "mode", ""), "run": _plain(getattr(capture, "meta", {}))}
         truth = getattr(capture, "truth", {}) or {}
@@ -242,7 +302,7 @@ class Recording:
                 block_mean = codes.reshape(m, step).mean(axis=1)
                 means[field_name] = block_mean * capture.lsb[channel] * scale
         for i in range(m):
-            t = _ns(start_s + (i * step + (step - 1) / 2) / rate)
+            t = self._stamp(start_s + (i * step + (step - 1) / 2) / rate)
             body = {k: round(float(v[i]), 6) for k, v in means.items()}
             self._writer.add_message(cid, log_time=t, publish_time=t, sequence=i,
                                      data=json.dumps(body).encode())
@@ -286,6 +346,62 @@ _LOG_JSON_SCHEMA = {
         "line": {"type": "integer"},
     },
 }
+
+
+# -- a Foxglove layout -----------------------------------------------------------------------
+
+#: the file name of the layout written beside a run's recording
+LAYOUT_FILE = "foxglove_layout.json"
+
+_LAYOUT_PANELS = (("vm_mm_s", "measured velocity v_m [mm/s]", "#1f4e9a"),
+                  ("uf_mv", "controller output u_f [mV]", "#c0392b"),
+                  ("inj_mm_s", "injection and reference [mm/s]", "#2e8b57"))
+
+
+def foxglove_layout(captures: list[str] | tuple[str, ...]) -> dict[str, Any]:
+    """A Foxglove layout for a recording with these captures: three plots (v_m, u_f, the
+    injection and the reference) of every capture's ``/<capture>/plot`` channel on the
+    recording's one timeline (board time, ``log_time``), and the ``/log`` panel.
+
+    Parameters
+    ----------
+    captures : sequence of str
+        Capture names, in recording order.
+
+    Returns
+    -------
+    dict
+        The layout as Foxglove imports it (``configById``, ``layout``, ...).
+    """
+    config: dict[str, Any] = {}
+    ids = []
+    for i, (field_name, title, color) in enumerate(_LAYOUT_PANELS):
+        fields = [field_name] if field_name != "inj_mm_s" else ["inj_mm_s", "vr_mm_s"]
+        paths = [{"value": f"/{name}/plot.{f}", "enabled": True, "color": color,
+                  "label": f"{name} {f.split('_')[0]}", "timestampMethod": "receiveTime"}
+                 for name in captures for f in fields]
+        pid = f"Plot!fineseek{i}"
+        config[pid] = {"title": title, "paths": paths, "showLegend": False,
+                       "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True,
+                       "xAxisVal": "timestamp"}
+        ids.append(pid)
+    config["RosOut!fineseeklog"] = {"title": "events (/log)", "topicToRender": "/log",
+                                    "searchTerms": [], "minLogLevel": 1}
+    plots: Any = ids[-1]
+    for n, pid in enumerate(reversed(ids[:-1]), start=2):   # equal heights: 1/n on top
+        plots = {"first": pid, "second": plots, "direction": "column",
+                 "splitPercentage": round(100.0 / n, 3)}
+    return {"configById": config, "globalVariables": {}, "userNodes": {},
+            "playbackConfig": {"speed": 1.0},
+            "layout": {"first": plots, "second": "RosOut!fineseeklog", "direction": "row",
+                       "splitPercentage": 70.0}}
+
+
+def write_layout(path: str | Path, captures: list[str] | tuple[str, ...]) -> Path:
+    """Write :func:`foxglove_layout` as JSON to ``path`` (atomically)."""
+    from bench.files import atomic_write
+
+    return atomic_write(path, json.dumps(foxglove_layout(captures), indent=2) + "\n")
 
 
 # -- reading --------------------------------------------------------------------------------

@@ -176,6 +176,8 @@ def identify(ctx: RunContext) -> None:
     rec = _rec(ctx)
     if rec is not None:
         rec.add_metadata("board", {"link": link.description, **ident.to_dict()})
+        if board.board_time_s is not None:
+            rec.note_board_time(board.board_time_s)
 
 
 @step("read_controller")

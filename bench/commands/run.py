@@ -108,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         return records
 
     recording = RecordingPlug(out / "session.mcap", metadata,
-                              attachments=[out / "design.json", out / "disturbance.json"])
+                              attachments=[out / "design.json", out / "disturbance.json"],
+                              board_time=lambda: link.board.board_time_s if link.board else None)
     session = Session(
         build_steps(plan), teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
         software_version=software_version(),
