@@ -14,8 +14,8 @@ import sys
 from bench.errors import EXIT_INTERRUPTED, EXIT_USAGE, exit_code_for
 
 # Subcommand modules under bench.commands, in the order `fineseek --help` lists them.
-COMMANDS = ["run", "info", "adjust", "capture", "estimate", "design", "flash", "seek",
-            "report", "simulate", "emulate", "a2l"]
+COMMANDS = ["run", "info", "adjust", "sweep", "capture", "estimate", "design", "flash", "seek",
+            "report", "export", "simulate", "emulate", "a2l"]
 
 log = logging.getLogger("fineseek")
 

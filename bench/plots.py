@@ -37,6 +37,7 @@ __all__ = [
     "plot_reference_profile",
     "plot_seek",
     "plot_seek_comparison",
+    "plot_sweep_bode",
 ]
 
 FIGURES: dict[str, str] = STANDARD_FIGURES
@@ -758,4 +759,134 @@ def plot_seek_comparison(
     ax.legend(fontsize=7.5, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=1,
               frameon=False)
     _harmonic_panel(ax_h, items, v_emx)
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop as measured
+
+
+def _bars(z: np.ndarray, std: np.ndarray, k: float = 2.0) -> tuple[np.ndarray, np.ndarray,
+                                                                     np.ndarray]:
+    """dB magnitude, its lower and upper bar lengths, and the phase bar (deg) of ``k``
+    standard uncertainties of the radial and tangential components (each ``std / sqrt 2``)."""
+    r = k * std / math.sqrt(2.0) / np.maximum(np.abs(z), 1e-300)
+    mag = _db(z)
+    lo = mag - _db(np.abs(z) * np.maximum(1.0 - r, 1e-6))
+    hi = _db(np.abs(z) * (1.0 + r)) - mag
+    return mag, np.vstack([lo, hi]), np.degrees(np.minimum(r, np.pi))
+
+
+def _margin_text(label: str, m: Mapping[str, Any] | None) -> str:
+    if not m:
+        return f"{label}: —"
+    xo = [x for x in (m.get("crossover_hz") or []) if x > 10.0] or (m.get("crossover_hz") or [])
+    pm, gm = m.get("phase_margin_deg"), m.get("gain_margin_db")
+    parts = [f"PM {pm:.1f}°" if pm is not None else "PM —",
+             f"GM {gm:.1f} dB" if gm is not None else "GM none",
+             f"crossover {xo[-1]:.4g} Hz" if xo else "no crossover"]
+    return f"{label}: " + ", ".join(parts)
+
+
+def plot_sweep_bode(
+    path: str | os.PathLike[str],
+    frequency_hz: Any,
+    plant: Any,
+    plant_std: Any,
+    loop: Any,
+    loop_std: Any,
+    *,
+    models: Mapping[str, tuple[Any, Any, Any]] | None = None,
+    margins: Mapping[str, Mapping[str, Any] | None] | None = None,
+    deviation: Mapping[str, Any] | None = None,
+    title: str = "The loop as measured (stepped sine)",
+) -> Path:
+    """Bode plots of the measured plant G and loop L with their uncertainty, beside models.
+
+    Parameters
+    ----------
+    path : path-like
+        The PNG to write.
+    frequency_hz : array_like
+        Sweep frequencies, Hz.
+    plant, loop : array_like, complex
+        Measured G (DAC voltage to v_m, m/s per V) and L at those frequencies.
+    plant_std, loop_std : array_like
+        Their standard uncertainties (both quadratures together); the bars are ±2 of them
+        (radial component for the magnitude, tangential for the phase).
+    models : mapping label -> (f_hz, G, L), optional
+        Model responses on their own grids (the identified plant, the datasheet plant),
+        drawn as lines.
+    margins : mapping label -> margins dict, optional
+        ``phase_margin_deg``, ``gain_margin_db`` (None: no phase crossover),
+        ``crossover_hz`` of each loop (``"measured"`` and the models), listed in the title
+        panel.
+    deviation : mapping label -> array_like complex, optional
+        Model plants at the sweep's frequencies: a last panel shows ``|G - G_model| / |G|`` of
+        each (%) against the measurement's own ±2 standard uncertainties (a band), where the
+        bars of the Bode panels are too small to see.
+    title : str
+        Figure title.
+    """
+    f = _vector("frequency_hz", frequency_hz, positive=True)
+    g = _vector("plant", plant, complex_ok=True, length=f.size)
+    l_ = _vector("loop", loop, complex_ok=True, length=f.size)
+    g_sd = _vector("plant_std", plant_std, length=f.size)
+    l_sd = _vector("loop_std", loop_std, length=f.size)
+    rows = 5 if deviation else 4
+    fig, axes = _figure(rows, height=12.0 if deviation else 10.0,
+                        ratios=(1.1, 0.8, 1.1, 0.8, 0.9)[:rows])
+    styles = [("-", _COLORS["second"]), ("--", _COLORS["third"]), (":", "#8e44ad")]
+    f_all = [f]
+    for (row, z, sd, name) in ((0, g, g_sd, "G"), (2, l_, l_sd, "L")):
+        ax_m, ax_p = axes[row], axes[row + 1]
+        mag, bars, ph_bar = _bars(z, sd)
+        phase = np.degrees(np.unwrap(np.angle(z)))
+        ax_m.errorbar(f, mag, yerr=bars, fmt="o", markersize=3.5, color=_COLORS["main"],
+                      ecolor=_COLORS["main"], elinewidth=1.0, capsize=2,
+                      label=f"|{name}| measured (±2σ)", zorder=3)
+        ax_p.errorbar(f, phase, yerr=ph_bar, fmt="o", markersize=3.5, color=_COLORS["main"],
+                      elinewidth=1.0, capsize=2, zorder=3)
+        for i, (label, (fm, gm, lm)) in enumerate((models or {}).items()):
+            fm = _vector(f"models[{label!r}] f_hz", fm, positive=True)
+            zm = _vector(f"models[{label!r}] {name}", gm if name == "G" else lm,
+                         complex_ok=True, length=fm.size)
+            f_all.append(fm)
+            ls, color = styles[i % len(styles)]
+            pm = np.degrees(np.unwrap(np.angle(zm)))
+            # the model's phase on the measured branch (unwrapping may differ by 360)
+            ref = float(np.interp(f[0], fm, pm))
+            pm = pm + 360.0 * round((phase[0] - ref) / 360.0)
+            ax_m.plot(fm, _db(zm), ls, color=color, linewidth=1.3, label=f"|{name}| {label}")
+            ax_p.plot(fm, pm, ls, color=color, linewidth=1.3)
+        ax_m.set_ylabel(f"|{name}| [dB]" + (" (m/s per V)" if name == "G" else ""))
+        ax_p.set_ylabel(f"∠{name} [deg]")
+        ax_m.legend(fontsize=7.5, loc="upper right")
+    ax_l = axes[2]
+    ax_l.axhline(0.0, color=_COLORS["ref"], linewidth=0.8)
+    axes[3].axhline(-180.0, color=_COLORS["tol"], linewidth=0.8, linestyle="--")
+    if margins:
+        text = "\n".join(_margin_text(k, v) for k, v in margins.items())
+        ax_l.text(0.01, 0.03, text, transform=ax_l.transAxes, fontsize=7.5, va="bottom",
+                  bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": _COLORS["grid"]})
+    if deviation:
+        ax_d = axes[4]
+        band = 2.0 * g_sd / np.abs(g) * 100.0
+        ax_d.fill_between(f, 0.0, band, color=_COLORS["band"], alpha=0.35, linewidth=0,
+                          label="±2σ of the measurement")
+        for i, (label, gm) in enumerate(deviation.items()):
+            gm = _vector(f"deviation[{label!r}]", gm, complex_ok=True, length=f.size)
+            _, color = styles[i % len(styles)]
+            ax_d.plot(f, np.abs(g - gm) / np.abs(g) * 100.0, "s-", color=color, markersize=3,
+                      linewidth=0.9, label=f"measured vs {label}")
+        ax_d.set_yscale("log")
+        ax_d.set_ylabel("|G − model| / |G| [%]")
+        ax_d.legend(fontsize=7.5, loc="upper right")
+    axes[0].set_title(title, fontsize=11)
+    axes[-1].set_xlabel("frequency [Hz]")
+    lo = min(float(x.min()) for x in f_all)
+    hi = max(float(x.max()) for x in f_all)
+    for ax in axes:
+        ax.set_xscale("log")
+        ax.set_xlim(max(lo, f.min() / 1.5), min(hi, f.max() * 1.5))
     return _save(fig, path)

@@ -451,6 +451,27 @@ class RecordingContents:
         return self.metadata.get("scenario", {}).get("toml")
 
 
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The metadata records of a recording, without reading its messages.
+
+    Raises
+    ------
+    RecordingError
+        The file is missing or not a readable MCAP file.
+    """
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such recording")
+    try:
+        with path.open("rb") as stream:
+            return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+    except (McapError, OSError, ValueError, KeyError, EOFError, AssertionError) as exc:
+        raise RecordingError(f"{path}: not a readable MCAP recording ({exc})") from None
+
+
 def read_recording(path: str | Path) -> RecordingContents:
     """Read a recording written by :class:`Recording`.
 

@@ -51,6 +51,12 @@ STANDARD_FIGURES: dict[str, str] = {
         "Open loop L, sensitivity S and complementary sensitivity T of the nominal plant, with "
         "the band (min to max) over the vertices and samples of the uncertainty set."
     ),
+    "sweep_bode": (
+        "The loop as measured by the stepped sine: the plant G (DAC voltage to v_m) and the "
+        "loop L with the board's controller at each point, with ±2 standard uncertainties, "
+        "beside the identified model and the datasheet model (k scaled by the identified "
+        "K_c), and the margins of each."
+    ),
     "gain_adjustment": (
         "Loop gain adjustment (paper eq. 5): phase error against the nominal loop and the "
         "controller gain at each iteration."
@@ -391,6 +397,59 @@ def _section_seek_comparison(c: Mapping[str, Any]) -> str:
             "does not decide the run.</p>" + _table(head, rows, "seek"))
 
 
+_ID_UNITS = {"k": "m/(s² A)", "alpha": "1/s", "beta": "1/s²", "k_c": "1"}
+_MARGIN_LABELS = {"measured": "measured (the FRD of the sweep)",
+                  "model": "identified model, the board's controller",
+                  "datasheet": "datasheet model (k × K_c), the board's controller"}
+
+
+def _section_identification(s: Mapping[str, Any]) -> str:
+    """The stepped sine: coefficients with intervals, the margins measured and modelled."""
+    ident = s["identified"]
+    nominal = s.get("nominal") or {}
+    conf = ident.get("confidence", 0.95)
+    rows = []
+    for key in ("k", "alpha", "beta", "k_c"):
+        lo, hi = ident[f"{key}_ci"]
+        ratio = (f"{ident[key] / nominal[key]:.4g}×" if isinstance(nominal.get(key), int | float)
+                 and nominal[key] else "—")
+        rows.append([_e(key), _e(_num(ident[key], 6)), _e(f"[{_num(lo, 6)}, {_num(hi, 6)}]"),
+                     _e(_ID_UNITS[key]), _e(ratio)])
+    head = _kv([
+        ("sweep", _e(f"{s['points']} points, {_num(s['band_hz'][0])} – {_num(s['band_hz'][1])} "
+                     f"Hz at {_num(s['rpm'])} rpm")),
+        ("board time", _e(f"{s['board_time_s']:.2f} s")),
+        ("lowest coherence", _e(_num(s["coherence_min"], 5))),
+        ("secondary mode", _e((ident.get("secondary_mode") or {}).get("reason", "—"))),
+    ])
+    table = _table(["coefficient", "identified", f"{conf:.0%} interval", "unit",
+                    "over the datasheet"], rows, "num")
+    mrows = []
+    for name, m in (s.get("margins") or {}).items():
+        if m is None:
+            continue
+        xo = [x for x in m["crossover_hz"] if x > 10.0] or m["crossover_hz"]
+        mrows.append([_e(_MARGIN_LABELS.get(name, name)),
+                      _e(_num(m["phase_margin_deg"])) + "°" if m["phase_margin_deg"]
+                      is not None else "—",
+                      _e(_num(m["gain_margin_db"])) + " dB" if m["gain_margin_db"]
+                      is not None else "none",
+                      _e(", ".join(_num(x) for x in xo)) + " Hz" if xo else "—",
+                      _e(_num(m["stability_margin"]))])
+    margins = _table(["loop", "phase margin", "gain margin", "crossover", "min |1 + L|"],
+                     mrows, "num")
+    design = s.get("design")
+    extra = ""
+    if isinstance(design, dict):
+        drows = [[_e(k), _e(_num(design["nominal"][k], 6)), _e(f"± {_num(design['bounds'][k])}"),
+                  _e(_ID_UNITS[k])] for k in ("k", "alpha", "beta")]
+        extra = ("<p>The design's plant: the fit as nominal, each bound the larger of the "
+                 "configured relative width and the fit's interval.</p>"
+                 + _table(["coefficient", "nominal", "bound", "unit"], drows, "num"))
+    return head + table + "<p>Stability margins with the controller the board ran during the "\
+        "sweep (measured: inside the sweep's band):</p>" + margins + extra
+
+
 _SECTION_VIEWS = {
     "gain_adjustment": ("Loop gain adjustment", _section_gain),
     "disturbance": ("Velocity disturbance (rotation harmonics)", _section_disturbance),
@@ -401,6 +460,8 @@ _SECTION_VIEWS = {
     "seek": ("Seek test", _section_seek),
     "seek_comparison": ("Seek test: designed loop vs the paper's controller (16)",
                         _section_seek_comparison),
+    "identification": ("The loop as measured (stepped sine) and the identified plant",
+                       _section_identification),
 }
 
 

@@ -33,7 +33,7 @@ def _reference(ctx, out) -> None:
 
 
 def _loop_plants(ctx):
-    cfg = ctx.options.config
+    cfg = getattr(ctx.state, "design_config", None) or ctx.options.config
     plant = cfg.plant.scaled(ctx.state.k_c)
     members = [plant.nominal, *plant.vertices(), *plant.samples(16, seed=1)]
     return [plant.tf(actuator=a, driver=True) for a in members]
@@ -84,7 +84,52 @@ def _seek(ctx, out) -> None:
         plots.plot_seek_comparison(out / "seek_comparison.png", scores)
 
 
-FIGURES = (_adjust, _disturbance, _reference, _design, _seek)
+def sweep_models(out, f_hz: np.ndarray) -> dict:
+    """``{label: (f_hz, G, L)}`` of the identified plant and the datasheet plant (k scaled by
+    the identified K_c), each with the controller the board ran during the sweep."""
+    from design.identify import plant_model_response
+    from design.sweep import controller_response
+
+    idn = out.identification
+    nominal = out.nominal
+    fmt = out.controller.fmt
+    c = controller_response(out.controller, f_hz, fmt.loop_rate_hz)
+    models = {}
+    for label, actuator, mode in (
+            ("identified model", idn.fit.actuator, idn.fit.mode),
+            ("datasheet model (k x K_c)", nominal.nominal.scaled(idn.k_c.value), None)):
+        g = plant_model_response(f_hz, actuator, nominal.kv, nominal.driver_cutoff_hz, fmt,
+                                 mode)
+        models[label] = (f_hz, g, c * g)
+    return models
+
+
+def draw_sweep(path, out, margins: dict) -> None:
+    """The sweep's Bode figure (``figures/sweep_bode.png``) from a :class:`SweepOutcome`."""
+    r = out.result
+    f = np.geomspace(r.freq_hz[0] / 1.4, r.freq_hz[-1] * 1.2, 500)
+    labels = {"measured": "measured", "model": "identified model",
+              "datasheet": "datasheet model (k x K_c)"}
+    at_points = sweep_models(out, r.freq_hz)
+    plots.plot_sweep_bode(path, r.freq_hz, r.G, r.G_std, r.L, r.L_std,
+                          models=sweep_models(out, f),
+                          deviation={k: v[1] for k, v in at_points.items()},
+                          margins={labels[k]: v for k, v in margins.items() if k in labels},
+                          title=f"The loop as measured: {r.freq_hz.size} points at "
+                                f"{out.rpm:g} rpm with the board's controller "
+                                f"({out.controller_source})")
+
+
+def _sweep(ctx, out) -> None:
+    sweep = getattr(ctx.state, "sweep", None)
+    if sweep is None:
+        return
+    from bench.sweep import identification_section
+
+    draw_sweep(out / "sweep_bode.png", sweep, identification_section(sweep)["margins"])
+
+
+FIGURES = (_adjust, _sweep, _disturbance, _reference, _design, _seek)
 
 
 def draw_all(ctx) -> None:

@@ -1,6 +1,7 @@
 """`fineseek run`: the whole data flow of a run (docs/run.md, "The steps of a run") as bench steps.
 
-identify -> read the board's controller -> loop gain adjustment -> disturbance captures on
+identify -> read the board's controller -> loop gain adjustment (or, with ``--identify``, the
+stepped-sine sweep and the identified plant) -> disturbance captures on
 several disks at every speed -> estimation -> reference profile -> L_min, weight fit, robust
 synthesis, verification, discretization and fixed point -> the paper's controller (16) on the
 same disk for comparison -> interlocks, RAM trial with a seek test, inactive flash bank, CRC
@@ -39,6 +40,7 @@ if TYPE_CHECKING:
     from bench.board_client import BoardClient
     from bench.flashing import SeekVerdict
     from bench.seek_test import SeekScore
+    from bench.sweep import SweepOutcome, SweepSettings
     from boardspec import BoardIdentity
     from design.config import DesignConfig
     from design.pipeline import DesignResult
@@ -64,12 +66,19 @@ class RunOptions:
         Stop after the RAM trial: do not program flash (``--ram-only``).
     weight_from_config : bool
         Use the configuration's ``[weight]`` instead of fitting W to L_min.
+    identify : bool
+        Measure the loop by the stepped sine instead of the gain adjustment, and design from
+        the identified plant (``--identify``).
+    sweep : bench.sweep.SweepSettings or None
+        The sweep's settings (None: the defaults).
     """
 
     config: DesignConfig
     plan: RunPlan
     ram_only: bool = False
     weight_from_config: bool = False
+    identify: bool = False
+    sweep: SweepSettings | None = None
 
 
 @dataclass(frozen=True)
@@ -118,6 +127,13 @@ class RunState:
         The flash procedure's seek tests, in order (RAM trial, health check).
     final_seek : bench.seek_test.SeekScore or None
         The final seek test (``final_seek``).
+    sweep : bench.sweep.SweepOutcome or None
+        The stepped-sine measurement and its identification (``sweep``).
+    design_config : design.config.DesignConfig or None
+        The configuration with the identified plant (``--identify``): the later steps design,
+        estimate and check with it instead of the datasheet's.
+    identified_k_c : float or None
+        K_c from the fit (``--identify``), in place of the gain adjustment's.
     """
 
     identity: BoardIdentity | None = None
@@ -129,10 +145,16 @@ class RunState:
     paper_seek: SeekScore | None = None
     seek_trials: list[SeekScore] = field(default_factory=list)
     final_seek: SeekScore | None = None
+    sweep: SweepOutcome | None = None
+    design_config: DesignConfig | None = None
+    identified_k_c: float | None = None
 
     @property
     def k_c(self) -> float:
-        """The compensated actuator gain K_c of the gain adjustment (1.0 before it ran)."""
+        """The compensated actuator gain K_c: the identified plant's (``--identify``), else
+        the gain adjustment's (1.0 before either ran)."""
+        if self.identified_k_c is not None:
+            return float(self.identified_k_c)
         return 1.0 if self.adjust is None else float(self.adjust.result.k_c)
 
 
@@ -149,7 +171,9 @@ def _board(ctx: RunContext) -> BoardClient:
 
 
 def _cfg(ctx: RunContext) -> DesignConfig:
-    return _options(ctx).config
+    """The configuration the steps design and check with: the identified plant's after
+    ``--identify``'s sweep, else the operator's."""
+    return _state(ctx).design_config or _options(ctx).config
 
 
 def _plan(ctx: RunContext) -> RunPlan:
@@ -217,6 +241,69 @@ def gain_adjustment(ctx: RunContext) -> None:
               f"{r.freq_hz:.1f} Hz", {"k_c": r.k_c})
     ctx.measure("gain_adjustment.converged", bool(r.converged))
     ctx.measure("gain_adjustment.k_c", r.k_c)
+
+
+def sweep_step(settings: SweepSettings | None = None, *, identify: bool = False) -> Step:
+    """The ``sweep`` step: the stepped sine on the board, T, S, L and the plant with the
+    controller read back, the identification; with ``identify`` the later steps design from
+    the identified plant. Writes ``sweep.json``; records ``identification``."""
+    from bench.sweep import SweepSettings
+
+    settings = settings or SweepSettings()
+    return Step("sweep", lambda ctx: _sweep(ctx, settings, identify), (
+        Measurement("sweep.board_time_s", "s", high=settings.budget_s,
+                    doc="board time of the stepped sine (settling and records) within its "
+                        "budget"),
+        Measurement("identification.coherence_min", "1", low=0.9,
+                    doc="lowest coherence of the injection and v_m over the sweep: every "
+                        "point's response is linear and well above the noise"),
+        Measurement("identification.reduced_chi2", "1", high=4.0,
+                    doc="chi-square per degree of freedom of the plant fit (about 1.2 when "
+                        "the model fits its noise): the model describes the measurement"),
+        Measurement("identification.k_c", "1", low=0.25, high=4.0,
+                    doc="identified actuator gain over the nominal, K_c (plausible range)"),
+    ), doc="Stepped-sine measurement of the closed loop and identification of the plant")
+
+
+def _sweep(ctx: RunContext, settings: SweepSettings, identify: bool) -> None:
+    from dataclasses import replace
+
+    from bench.sweep import identification_section, identified_config, run_sweep, sweep_record
+
+    state = _state(ctx)
+    cfg = _options(ctx).config          # the datasheet's: the fit starts there
+    if identify and settings.rpm is None:
+        settings = replace(settings, rpm=_plan(ctx).estimate.target_rpm)
+    out = run_sweep(_board(ctx), cfg, settings, rec=_rec(ctx), k_c=state.k_c)
+    state.sweep = out
+    section = identification_section(out)
+    idn = out.identification
+    if identify:
+        design_cfg, k_c = identified_config(cfg, idn)
+        state.design_config, state.identified_k_c = design_cfg, k_c
+        nominal = design_cfg.plant.scaled(k_c)
+        section["design"] = {
+            "nominal": {"k": nominal.nominal.k, "alpha": nominal.nominal.alpha,
+                        "beta": nominal.nominal.beta},
+            "bounds": {"k": nominal.bounds.k, "alpha": nominal.bounds.alpha,
+                       "beta": nominal.bounds.beta}, "k_c": k_c}
+    ctx.write_json("sweep.json", {**sweep_record(out), "identification": section})
+    ctx.record_section("identification", section)
+    ident = section["identified"]
+    ctx.event("calibration", f"sweep: {section['points']} points "
+              f"{section['band_hz'][0]:.0f}-{section['band_hz'][1]:.0f} Hz at "
+              f"{out.rpm:g} rpm, {out.board_time_s:.2f} s of board time, "
+              f"{out.upload_bytes / 1e6:.1f} MB uploaded in {out.wall_s['captures']:.1f} s, "
+              f"analysed in {out.wall_s['analysis']:.1f} s",
+              {"board_time_s": out.board_time_s, "wall_s": out.wall_s,
+               "upload_bytes": out.upload_bytes})
+    ctx.event("calibration", f"identified k {ident['k']:.5g}, alpha {ident['alpha']:.5g}, "
+              f"beta {ident['beta']:.6g} (K_c {ident['k_c']:.4f}); {idn.mode_test.reason}"
+              + ("; the design uses this plant" if identify else ""), ident)
+    ctx.measure("sweep.board_time_s", out.board_time_s)
+    ctx.measure("identification.coherence_min", section["coherence_min"])
+    ctx.measure("identification.reduced_chi2", idn.fit.reduced_chi2)
+    ctx.measure("identification.k_c", ident["k_c"])
 
 
 @step("disturbance_captures")
@@ -329,6 +416,12 @@ def design(ctx: RunContext) -> None:
     state.design = result
     data = result.to_dict()
     ctx.write_json("design.json", data)
+    from bench.exchange import write_design_mat
+
+    sweep = state.sweep
+    write_design_mat(ctx.path("design.mat"), data,
+                     identification=None if sweep is None else sweep.identification,
+                     sweep=None if sweep is None else sweep.result)
     c = data["controller"]
     ctx.record_section("weight", data["weight"])
     ctx.record_section("controller", {k: c[k] for k in (
@@ -424,17 +517,22 @@ def flash_step(plan: RunPlan) -> Step:
 
 def _flash(ctx: RunContext) -> None:
     """Interlocks, RAM trial with a seek test, inactive bank, CRC verify, switch, reset."""
+    from bench.exchange import cal_address, image_files
     from bench.flashing import flash as flash_image
 
     state = _state(ctx)
     data = _image_of(ctx, state.design.realization.controller)
     atomic_write(ctx.path("coefficients.img"), data)
+    link = ctx.plug("link").link
+    address = cal_address(link.master.memory_map)
+    image_files(ctx.out_dir, data, address)       # coefficients.hex, coefficients.s19
     rec = _rec(ctx)
     if rec is not None:
         rec.add_attachment("coefficients.img", data)
+        rec.add_metadata("calibration", {"address": f"0x{address:08X}",
+                                         "image_bytes": str(len(data))})
     cfg = _cfg(ctx)
     plan = _plan(ctx)
-    link = ctx.plug("link").link
     spec = seek_test.interlock_spec(plan.seek, link.master, cfg.implementation.current_limit_a)
     out = flash_image(link.master, data, _seek_verdict(ctx),
                       ram_only=_options(ctx).ram_only,
@@ -510,12 +608,22 @@ def designed_seek(ctx: RunContext) -> tuple[str | None, seek_test.SeekScore | No
     return None, None
 
 
-def build_steps(plan: RunPlan) -> tuple[Step, ...]:
+def build_steps(plan: RunPlan, *, identify_plant: bool = False,
+                sweep: SweepSettings | None = None) -> tuple[Step, ...]:
     """The run's steps, in order (docs/run.md), the seek tests declared with ``plan``'s
-    limits."""
-    return (identify, read_controller, gain_adjustment, disturbance_captures, estimate,
+    limits; with ``identify_plant`` the stepped sine and the identified plant take the gain
+    adjustment's place (``--identify``)."""
+    measure = sweep_step(sweep, identify=True) if identify_plant else gain_adjustment
+    return (identify, read_controller, measure, disturbance_captures, estimate,
             reference, design, paper_controller, flash_step(plan), final_seek_step(plan))
+
+
+def sweep_steps(settings: SweepSettings | None = None) -> tuple[Step, ...]:
+    """The steps of ``fineseek sweep``: identify, read the controller back, the sweep."""
+    return (identify, read_controller, sweep_step(settings))
 
 
 #: Always run, whatever happened.
 TEARDOWN = (safe_mode, seek_comparison, figures)
+#: ``fineseek sweep``'s: the figures (the loop is left as the sweep found it)
+TEARDOWN_SWEEP = (figures,)

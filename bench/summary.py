@@ -42,12 +42,13 @@ __all__ = [
     "write_summary",
 ]
 
-SCHEMA_VERSION = 2
-"""Version of the summary contract; bumped only for incompatible changes. Version 2 scores the
-seek test's tracking error and gives each seek figure its verdict (``seek.checks``), and adds
-``seek_comparison``; files of version 1 are still read (with the version-1 ``seek``)."""
+SCHEMA_VERSION = 3
+"""Version of the summary contract. Version 2 scores the seek test's tracking error and gives
+each seek figure its verdict (``seek.checks``), and adds ``seek_comparison``; version 3 adds
+``identification`` (the loop as measured by the stepped sine); files of versions 1 and 2 are
+still read (without the sections they did not have)."""
 
-READABLE_VERSIONS = (1, 2)
+READABLE_VERSIONS = (1, 2, 3)
 """Schema versions :func:`read_summary` accepts."""
 
 OUTCOMES = ("PASS", "FAIL", "ERROR", "ABORTED")
@@ -157,6 +158,7 @@ SECTIONS: dict[str, dict[str, Any]] = {
         "iterations": _integer(low=0),
         "frequency_hz": _number(low=0, strict_low=True),
     },
+    "identification": {},   # the stepped sine; checked by _check_identification
     "disturbance": {},  # rpm -> {harmonics, disks}; checked by _check_disturbance
     "weight": {"num": _polynomial, "den": _polynomial},
     "controller": {
@@ -326,10 +328,64 @@ def _check_seek_comparison(obj: Any) -> None:
     _check_seek(obj["paper"], "seek_comparison.paper")
 
 
+def _interval(v: Any) -> str | None:
+    if not isinstance(v, list) or len(v) != 2 or not all(_is_number(x) for x in v) \
+            or v[0] > v[1]:
+        return "an interval [low, high] of finite numbers, low <= high"
+    return None
+
+
+def _ascending_hz(v: Any) -> str | None:
+    expected = "an ascending list of frequencies > 0 (empty: no gain crossover)"
+    if not isinstance(v, list) or not all(_is_number(x) and x > 0 for x in v):
+        return expected
+    return None if all(a < b for a, b in zip(v, v[1:], strict=False)) else expected
+
+
+_MARGINS = {"phase_margin_deg": _nullable(_number()), "gain_margin_db": _nullable(_number()),
+            "crossover_hz": _ascending_hz, "stability_margin": _number(low=0)}
+_IDENTIFIED = {
+    **{key: _number(low=0, strict_low=True) for key in ("k", "alpha", "beta", "k_c")},
+    **{f"{key}_std": _number(low=0) for key in ("k", "alpha", "beta")},
+    **{f"{key}_ci": _interval for key in ("k", "alpha", "beta", "k_c")},
+    "confidence": lambda v: None if _is_number(v) and 0 < v < 1 else "a number in (0, 1)",
+}
+_IDENTIFICATION = {
+    "points": _integer(low=1),
+    "rpm": _number(low=0),
+    "band_hz": _interval,
+    "board_time_s": _number(low=0),
+    "coherence_min": lambda v: None if _is_number(v) and 0 <= v <= 1 else "a number in [0, 1]",
+    "identified": _IDENTIFIED,
+}
+
+
+def _check_identification(obj: Any) -> None:
+    """The stepped sine's identification: each coefficient inside its own interval, the
+    measured margins required, the models' margins optional (null)."""
+    _check_record(obj, _IDENTIFICATION, "identification")
+    ident = obj["identified"]
+    for key in ("k", "alpha", "beta", "k_c"):
+        lo, hi = ident[f"{key}_ci"]
+        if not lo <= ident[key] <= hi:
+            raise _Invalid(f"identification.identified.{key}_ci",
+                           f"[{lo:g}, {hi:g}] does not hold {key} = {ident[key]:g}")
+    margins = obj.get("margins")
+    if not isinstance(margins, dict):
+        raise _Invalid("identification.margins", f"expected an object, got {_describe(margins)}")
+    if "measured" not in margins:
+        raise _Invalid("identification.margins.measured", "missing")
+    for name, value in margins.items():
+        if value is None and name != "measured":
+            continue
+        _check_record(value, _MARGINS, f"identification.margins.{name}")
+
+
 _CUSTOM: dict[str, Callable[[Any], None]] = {
     "disturbance": _check_disturbance,
     "seek": _check_seek,
     "seek_comparison": _check_seek_comparison,
+    "identification": _check_identification,
 }
 
 
@@ -360,6 +416,8 @@ def _validate(data: Any) -> None:
     for name, schema in SECTIONS.items():
         if name == "seek_comparison" and version < 2 and name not in data:
             continue  # version 1 had no comparison
+        if name == "identification" and version < 3 and name not in data:
+            continue  # versions 1 and 2 had no stepped sine
         if name not in data:
             raise _Invalid(name, "missing (use null when the step did not run)")
         section = data[name]

@@ -2,8 +2,10 @@
 
 Writes, in the run directory: ``session.mcap`` (every capture, the event log, the design and
 the coefficient image as attachments, board/firmware/scenario/software metadata),
-``disturbance.json``, ``design.json``, ``coefficients.img``, ``summary.json``,
-``events.json``, ``figures/*.png`` and ``report.html``.
+``foxglove_layout.json``, ``disturbance.json``, ``design.json``, ``design.mat``,
+``coefficients.img`` (and as ``coefficients.hex``, ``coefficients.s19``), ``summary.json``,
+``events.json``, ``figures/*.png`` and ``report.html``; with ``--identify`` also
+``sweep.json``, with ``--mdf`` ``session.mf4``.
 """
 
 from __future__ import annotations
@@ -38,6 +40,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="stop after the RAM trial: do not program flash")
     p.add_argument("--weight-from-config", action="store_true",
                    help="use the configuration's [weight] instead of fitting W to L_min")
+    p.add_argument("--identify", action="store_true",
+                   help="measure the loop by a stepped sine instead of the gain adjustment, "
+                        "identify k, alpha, beta and design from the identified plant "
+                        "(docs/sweep.md)")
+    p.add_argument("--mdf", action="store_true",
+                   help="also write every capture as MDF4 (session.mf4) for CANape or INCA")
     p.set_defaults(func=run)
 
 
@@ -45,6 +53,14 @@ def _print_summary(result, out: Path) -> None:
     s = result.summary
     lines = [f"fineseek run: {result.outcome.value}" + (f" ({result.error})" if result.error
                                                          else "")]
+    idn = s.get("identification")
+    if idn:
+        i = idn["identified"]
+        m = idn["margins"]["measured"]
+        pm = "—" if m["phase_margin_deg"] is None else f"{m['phase_margin_deg']:.1f} deg"
+        lines.append(f"  identification   {idn['points']} points, {idn['board_time_s']:.1f} s of "
+                     f"board time: k {i['k']:.5g}, alpha {i['alpha']:.5g}, beta "
+                     f"{i['beta']:.6g}, K_c {i['k_c']:.4f}; measured PM {pm}")
     ga = s.get("gain_adjustment")
     if ga:
         lines.append(f"  gain adjustment  K_c = {ga['k_c']:.4f} ({ga['iterations']} captures at "
@@ -108,16 +124,21 @@ def run(args: argparse.Namespace) -> int:
         return records
 
     recording = RecordingPlug(out / "session.mcap", metadata,
-                              attachments=[out / "design.json", out / "disturbance.json"],
+                              attachments=[out / "design.json", out / "disturbance.json",
+                                           out / "sweep.json", out / "design.mat"],
                               board_time=lambda: link.board.board_time_s if link.board else None)
     session = Session(
-        build_steps(plan), teardown=TEARDOWN, out_dir=out, scenario=scenario_name,
-        software_version=software_version(),
+        build_steps(plan, identify_plant=args.identify), teardown=TEARDOWN, out_dir=out,
+        scenario=scenario_name, software_version=software_version(),
         plugs={"link": link, "recording": recording},
         options=RunOptions(cfg, plan, ram_only=args.ram_only,
-                           weight_from_config=args.weight_from_config),
+                           weight_from_config=args.weight_from_config, identify=args.identify),
         state=RunState(), on_event=recording.log_event)
     result = session.run()
+    if args.mdf and (out / "session.mcap").is_file():
+        from bench.exchange import mdf_from_recording
+
+        mdf_from_recording(out / "session.mcap", out / "session.mf4")
     build_report(out)
     if as_json:
         print(json.dumps({"outcome": result.outcome.value, "exit_code": result.exit_code,

@@ -227,7 +227,7 @@ def test_a_run_directory_of_schema_version_1_still_rebuilds(tmp_path):
     (run / "summary.json").write_text(json.dumps(summary))
     body = " ".join(parse(build_report(run).read_text()).text)
     assert "max velocity error" in body and "0.42" in body
-    summary["schema_version"] = 3
+    summary["schema_version"] = 4
     (run / "summary.json").write_text(json.dumps(summary))
-    with pytest.raises(UsageError, match="3 is not a version this fineseek reads"):
+    with pytest.raises(UsageError, match="4 is not a version this fineseek reads"):
         build_report(run)
