@@ -98,6 +98,10 @@ def write_mdf(path: str | os.PathLike[str], captures: Sequence[tuple[str, Any]],
     if not captures:
         raise UsageError(f"{path}: no capture to write")
     path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot create its folder: {exc.strerror or exc}") from None
     mdf = MDF(version="4.10")
     mdf.header.start_time = start_utc or datetime.now(UTC)
     mdf.header.comment = comment

@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--openloop-v", type=float, help="openloop: u_f sine amplitude, V")
     p.add_argument("--tracks", type=int, help="seek: tracks to move")
     p.add_argument("--out", metavar="FILE.mcap", type=Path, required=True)
+    p.add_argument("--mdf", metavar="FILE.mf4", type=Path, default=None,
+                   help="also write the capture as MDF4 (raw codes with their conversions "
+                        "to mm/s and mV) for CANape, INCA or asammdf")
     p.set_defaults(func=run)
 
 
@@ -63,7 +66,12 @@ def run(args: argparse.Namespace) -> int:
             if link.scenario is not None:
                 rec.add_metadata("scenario", {"toml": link.scenario.to_toml()})
             rec.add_capture(cap, name="capture")
-    info = {"out": str(args.out), "samples": cap.n_samples, "rate_hz": cap.rate_hz,
+    if args.mdf is not None:
+        from bench.exchange import write_mdf
+
+        write_mdf(args.mdf, [("capture", cap)], comment=f"fineseek capture ({args.mode})")
+    info = {"out": str(args.out), "mdf": None if args.mdf is None else str(args.mdf),
+            "samples": cap.n_samples, "rate_hz": cap.rate_hz,
             "crc32": cap.crc32, **{f"rms_{c}": float(cap.si(c).std()) for c in cap.codes}}
     if getattr(args, "json", False):
         print(json.dumps(info, indent=2))
@@ -71,5 +79,6 @@ def run(args: argparse.Namespace) -> int:
         rms = ", ".join(f"{c} rms {cap.si(c).std() * (MV_PER_V if c == 'uf' else MM_PER_M):.4g} "
                         f"{'mV' if c == 'uf' else 'mm/s'}"
                         for c in cap.codes)
-        print(f"{cap.n_samples} samples at {cap.rate_hz:.0f} Hz ({rms}) -> {args.out}")
+        print(f"{cap.n_samples} samples at {cap.rate_hz:.0f} Hz ({rms}) -> {args.out}"
+              + ("" if args.mdf is None else f", {args.mdf}"))
     return 0

@@ -41,3 +41,36 @@ def default_run(tmp_path_factory) -> Path:
     code = run_cli("run", "--fast", "--out", out)
     assert code == 0, (out / "summary.json").read_text()
     return out
+
+
+OFFBOX = REPO / "examples" / "offbox_12x.toml"
+
+
+def run_cli_json(*args: str) -> tuple[int, dict]:
+    """``fineseek --json ARGS`` in this process: the exit code and the decoded stdout."""
+    import contextlib
+    import io
+    import json
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["--json", *map(str, args)])
+    return code, json.loads(buf.getvalue())
+
+
+@pytest.fixture(scope="session")
+def sweep_run(tmp_path_factory) -> tuple[Path, dict]:
+    """One `fineseek sweep --fast --json` on the default scenario: its directory and output."""
+    out = tmp_path_factory.mktemp("sweep") / "default"
+    code, data = run_cli_json("sweep", "--fast", "--out", out)
+    assert code == 0, (out / "summary.json").read_text()
+    return out, data
+
+
+@pytest.fixture(scope="session")
+def identify_run(tmp_path_factory) -> Path:
+    """One `fineseek run --fast --identify` on the default scenario."""
+    out = tmp_path_factory.mktemp("run") / "identify"
+    code = run_cli("run", "--fast", "--identify", "--out", out)
+    assert code == 0, (out / "summary.json").read_text()
+    return out

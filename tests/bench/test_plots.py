@@ -84,6 +84,7 @@ def figure_calls(tmp_path):
     loops = plots.loop_responses(C16, box_plants(), F)
     s = 2j * np.pi * F
     failing, designed, paper = seek_score(1.5e-3), seek_score(), seek_score(8 * 2.5e-4)
+    g = np.asarray(box_plants()[0](s), dtype=complex).ravel()
     return {
         "disturbance_spectra": lambda p: plots.plot_disturbance_spectra(
             p, {7200: (f, spectrum), 3600: (f, spectrum / 2)},
@@ -98,6 +99,12 @@ def figure_calls(tmp_path):
         "seek": lambda p: plots.plot_seek(p, failing),
         "seek_comparison": lambda p: plots.plot_seek_comparison(
             p, {"designed": designed, "paper (16)": paper}),
+        "sweep_bode": lambda p: plots.plot_sweep_bode(
+            p, F[::20], g[::20] * 1.002, np.abs(g[::20]) * 1e-3, loops[0][::20] * 1.002,
+            np.abs(loops[0][::20]) * 1e-3, models={"identified": (F, g, loops[0])},
+            margins={"measured": {"phase_margin_deg": 54.0, "gain_margin_db": None,
+                                  "crossover_hz": [1800.0]}},
+            deviation={"identified": g[::20]}),
     }
 
 

@@ -133,7 +133,7 @@ def test_outcome_banner_and_steps_that_did_not_run(tmp_path):
                    "limits <= 0.333 mm/s", flash=None, seek=None)
     text = build_report(make_run(tmp_path, summary, figures=(), events=False)).read_text()
     assert 'class="banner FAIL"' in text and "0.52 mm/s outside" in text
-    assert text.count("Not run") == 2
+    assert text.count("Not run") == 3          # flash, seek, and the sweep it did not run
     assert "No figures in this run directory" in text and "No event log" in text
 
 
