@@ -416,8 +416,8 @@ def _section_identification(s: Mapping[str, Any]) -> str:
         rows.append([_e(key), _e(_num(ident[key], 6)), _e(f"[{_num(lo, 6)}, {_num(hi, 6)}]"),
                      _e(_ID_UNITS[key]), _e(ratio)])
     head = _kv([
-        ("sweep", _e(f"{s['points']} points, {_num(s['band_hz'][0])} – {_num(s['band_hz'][1])} "
-                     f"Hz at {_num(s['rpm'])} rpm")),
+        ("sweep", _e(f"{s['points']} points, {s['band_hz'][0]:.0f} – {s['band_hz'][1]:.0f} "
+                     f"Hz at {s['rpm']:g} rpm")),
         ("board time", _e(f"{s['board_time_s']:.2f} s")),
         ("lowest coherence", _e(_num(s["coherence_min"], 5))),
         ("secondary mode", _e((ident.get("secondary_mode") or {}).get("reason", "—"))),
