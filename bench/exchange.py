@@ -42,7 +42,8 @@ from bench.units import MM_PER_M, MV_PER_V
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CHANNEL_INFO", "cal_address", "mdf_from_recording", "write_design_mat",
+__all__ = ["CHANNEL_INFO", "cal_address", "design_mat_bytes", "mdf_from_recording",
+           "write_design_mat",
            "write_image_hex", "write_image_srec", "write_mdf"]
 
 #: per code channel: (SI unit, factor to the shown unit, shown unit, description)
@@ -184,14 +185,25 @@ def write_design_mat(path: str | os.PathLike[str], design: Mapping[str, Any],
     bench.errors.UsageError
         The file cannot be written (exit 2).
     """
+    return write_output(Path(path), design_mat_bytes(design, identification, sweep))
+
+
+def design_mat_bytes(design: Mapping[str, Any], identification: Any = None,
+                     sweep: Any = None) -> bytes:
+    """The bytes :func:`write_design_mat` writes (built in a private temporary directory), so
+    that a caller can check a design before it writes anything.
+
+    Raises
+    ------
+    design.designfile.DesignFileError
+        The design lacks what the file needs.
+    """
     from design.designfile import write_mat
 
-    path = Path(path)
     with tempfile.TemporaryDirectory(prefix=".fineseek-mat-") as tmp:
         written = write_mat(Path(tmp) / "design.mat", design, identified=identification,
                             sweep=sweep)
-        data = written.read_bytes()
-    return write_output(path, data)
+        return written.read_bytes()
 
 
 # -- Intel HEX and S-records -----------------------------------------------------------------

@@ -74,17 +74,48 @@ def _design(run_dir: Path) -> dict:
     return data
 
 
+def _sweep_for_mat(run_dir: Path):
+    """The measured loop and its identification from ``sweep.json`` (None, None without one);
+    a file that is not a sweep record is a UsageError naming it."""
+    sweep = run_dir / "sweep.json"
+    if not sweep.is_file():
+        return None, None
+    from bench.sweep import identify_record
+    from design.errors import DesignError
+
+    try:
+        record = json.loads(sweep.read_text(encoding="utf-8"))
+        result, ident = identify_record(record)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"{sweep}: not readable ({exc})") from None
+    except (DesignError, KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise UsageError(f"{sweep}: not a sweep record fineseek can read "
+                         f"({type(exc).__name__}: {exc})") from None
+    return result, ident
+
+
 def export(run_dir: Path, kinds: tuple[str, ...], out_dir: Path,
            address: int | None = None) -> list[Path]:
-    """Write the requested files; return their paths (UsageError naming a missing input)."""
+    """Write the requested files; return their paths.
+
+    Every input is read and checked, and the .mat file built in memory, before anything is
+    written: a bad input is a UsageError naming it, and leaves ``out_dir`` as it was.
+    """
     from bench import exchange
 
     written: list[Path] = []
-    # every input is checked before anything is written
     if "mdf" in kinds:
         _need(run_dir / "session.mcap", "the run recorded no captures")
+    mat = image = None
     if "mat" in kinds:
+        from design.designfile import DesignFileError
+
         design = _design(run_dir)
+        result, ident = _sweep_for_mat(run_dir)
+        try:
+            mat = exchange.design_mat_bytes(design, identification=ident, sweep=result)
+        except DesignFileError as exc:
+            raise UsageError(f"{run_dir / 'design.json'}: {exc}") from None
     if "hex" in kinds:
         image = _need(run_dir / "coefficients.img",
                       "the run did not get to the flash step").read_bytes()
@@ -97,20 +128,11 @@ def export(run_dir: Path, kinds: tuple[str, ...], out_dir: Path,
     if "mdf" in kinds:
         written.append(exchange.mdf_from_recording(run_dir / "session.mcap",
                                                    out_dir / "session.mf4"))
-    if "mat" in kinds:
-        ident = result = None
-        sweep = run_dir / "sweep.json"
-        if sweep.is_file():
-            from bench.sweep import identify_record
+    if mat is not None:
+        from bench.files import write_output
 
-            try:
-                record = json.loads(sweep.read_text(encoding="utf-8"))
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise UsageError(f"{sweep}: not readable ({exc})") from None
-            result, ident = identify_record(record)
-        written.append(exchange.write_design_mat(out_dir / "design.mat", design,
-                                                 identification=ident, sweep=result))
-    if "hex" in kinds:
+        written.append(write_output(out_dir / "design.mat", mat))
+    if image is not None:
         written += exchange.image_files(out_dir, image, address)
     return written
 

@@ -123,8 +123,8 @@ def step_printer(stream=None, clock=time.monotonic):
     return hook
 
 
-def _check_out(out: Path, force: bool) -> None:
-    """A run directory must be new or empty, unless ``--force``."""
+def check_out(out: Path, force: bool) -> None:
+    """A run (or sweep) directory must be new or empty, unless ``--force`` (UsageError)."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not force:
@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plan = run_plan(cfg)
     out = args.out or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
-    _check_out(out, args.force)
+    check_out(out, args.force)
     from bench.connection import link_settings, refuse_embedded_only
 
     refuse_embedded_only(args)

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 from bench.connection import add_link_arguments
-from bench.errors import UsageError
 
 
 def add_sweep_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,6 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_sweep_arguments(p)
     p.add_argument("--out", metavar="DIR", type=Path, default=None,
                    help="output directory (default: runs/sweep-YYYYmmdd-HHMMSS)")
+    p.add_argument("--force", action="store_true",
+                   help="write into --out even if it holds files (a previous sweep's are "
+                        "overwritten)")
     p.add_argument("--mdf", action="store_true",
                    help="also write every capture as MDF4 (session.mf4)")
     p.set_defaults(func=run)
@@ -109,7 +111,9 @@ def _print(result, out: Path, wall_s: float) -> None:
         lines.append(f"  time             wall {wall_s:.1f} s: board work and uploads "
                      f"{sweep['captures']:.1f} s ({sweep['upload_mb']:.1f} MB), analysis "
                      f"{sweep['analysis']:.1f} s; board time {sweep['board_time_s']:.2f} s")
-    lines.append(f"  files            {out / 'sweep.json'}, {out / 'report.html'}")
+    files = [str(out / f) for f in ("sweep.json", "session.mf4", "report.html")
+             if (out / f).is_file()]
+    lines.append(f"  files            {', '.join(files) or '—'}")
     print("\n".join(lines))
 
 
@@ -124,6 +128,7 @@ def _sweep_timing(out: Path) -> dict | None:
 
 def run(args: argparse.Namespace) -> int:
     from bench import progress
+    from bench.commands.run import check_out
     from bench.plan import load_config, run_plan
     from bench.plugs import LinkPlug, RecordingPlug
     from bench.recording import software_version
@@ -138,8 +143,11 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plan = run_plan(cfg)
     out = args.out or Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
+    check_out(out, args.force)
+    from bench.connection import link_settings, refuse_embedded_only
+
+    refuse_embedded_only(args)
+    args.link_settings = link_settings(args)   # bad files and options: before any output
     link = LinkPlug(args)
 
     def metadata() -> dict:

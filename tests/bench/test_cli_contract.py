@@ -35,8 +35,8 @@ LINK_OPTIONS = ("--a2l", "--a2l-names", "--key-library", "--timing", "--filter",
                 "--extended-ids", "--baud")
 
 
-@pytest.mark.parametrize("name", ["run", "info", "adjust", "capture", "flash", "seek",
-                                  "emulate"])
+@pytest.mark.parametrize("name", ["run", "info", "adjust", "sweep", "capture", "flash",
+                                  "seek", "emulate"])
 def test_every_board_command_and_emulate_share_the_link_options(name):
     options = _subparsers()[name]._option_string_actions
     missing = [o for o in LINK_OPTIONS if o not in options]
@@ -65,6 +65,14 @@ def test_run_refuses_a_run_directory_that_holds_files(capsys, tmp_path):
     err = capsys.readouterr().err
     assert "not empty" in err and "--force" in err
     assert (tmp_path / "summary.json").read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+def test_sweep_refuses_a_directory_that_holds_files(capsys, tmp_path):
+    (tmp_path / "summary.json").write_text("{}")
+    assert main(["sweep", "--fast", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not empty" in err and "--force" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
 
 

@@ -134,3 +134,29 @@ def test_export_errors_are_one_line_and_write_nothing(tmp_path, capsys, args, me
 def test_export_of_a_missing_directory_is_a_usage_error(tmp_path, capsys):
     assert run_cli("export", tmp_path / "nope") == 2
     assert "no such run directory" in capsys.readouterr().err
+
+
+def test_export_checks_every_input_before_it_writes_anything(sweep_run, tmp_path, capsys):
+    """A sweep directory has no design: --mat is refused by name; a design.json or sweep.json
+    that is not one is one line, exit 2, and not even the MDF4 asked beside it is written."""
+    out, _ = sweep_run
+    run = tmp_path / "sweep"
+    run.mkdir()
+    for name in ("session.mcap", "sweep.json"):
+        (run / name).write_bytes((out / name).read_bytes())
+    before = sorted(p.name for p in run.iterdir())
+    assert run_cli("export", run, "--mdf", "--mat") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "design.json: no such file" in err[0]
+    (run / "design.json").write_text('{"k_c": 1.6}')
+    assert run_cli("export", run, "--mdf", "--mat") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "design.json" in err[0] and "controller" in err[0]
+    (run / "sweep.json").write_text('{"rpm": 7200}')
+    assert run_cli("export", run, "--mdf", "--mat") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sweep.json" in err[0] and "Traceback" not in err[0]
+    assert sorted(p.name for p in run.iterdir()) == sorted(before + ["design.json"])
+    # what the directory has the inputs for: the captures alone
+    assert run_cli("export", run, "--mdf") == 0
+    assert (run / "session.mf4").is_file() and not list(run.glob("*.part"))

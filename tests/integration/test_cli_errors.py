@@ -132,9 +132,21 @@ def test_a_run_that_loses_its_board_ends_in_error_with_exit_3(capsys, tmp_path, 
     assert summary["outcome"] == "ERROR"
 
 
-def test_run_against_a_board_that_never_answers_writes_nothing(capsys, tmp_path, silent_pty):
-    out = tmp_path / "run"
-    code, _, err = run_cli(capsys, "run", "--out", out, "--serial", silent_pty, *SHORT)
+def test_a_sweep_that_loses_its_board_ends_in_error_with_exit_3(capsys, tmp_path, dying_board):
+    out = tmp_path / "sweep"
+    code, stdout, _ = run_cli(capsys, "sweep", "--out", out, "--serial", dying_board, *SHORT)
+    assert code == 3
+    assert stdout.startswith("fineseek sweep: ERROR (")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["outcome"] == "ERROR" and summary["identification"] is None
+    assert not (out / "sweep.json").exists() and not list(out.rglob("*.part"))
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_a_session_against_a_board_that_never_answers_writes_nothing(capsys, tmp_path,
+                                                                     silent_pty, command):
+    out = tmp_path / command
+    code, _, err = run_cli(capsys, command, "--out", out, "--serial", silent_pty, *SHORT)
     assert code == 3 and "does not answer CONNECT" in one_error_line(err)
     assert not out.exists()
 
@@ -175,6 +187,12 @@ def test_a_serial_device_that_does_not_exist_is_a_link_error(capsys, tmp_path):
     (["run", "--serial", "/dev/null", "--scenario", "{tmp}/none.toml", "--out", "{tmp}/run"],
      "run", "--scenario set up the embedded emulated board"),
     (["info", "--can", "socketcan:can9", "--fast"], None, "--fast set up the embedded"),
+    (["sweep", "--serial", "/dev/null", "--fast", "--out", "{tmp}/sw"], "sw",
+     "--fast set up the embedded"),
+    (["sweep", "--fast", "--rpm", "-5", "--out", "{tmp}/sw"], "sw", "--rpm -5"),
+    (["sweep", "--fast", "--a2l", "{tmp}/none.a2l", "--out", "{tmp}/sw"], "sw",
+     "no such A2L file"),
+    (["export", "{tmp}", "--hex", "--address", "0x1_0000_0000"], None, "32-bit range"),
     (["info", "--a2l", "{tmp}/none.a2l"], None, "no such A2L file"),
     (["info", "--a2l-names", "{tmp}/none.toml"], None, "--a2l-names needs --a2l"),
     (["info", "--key-library", "{tmp}/none.so"], None, "--key-library"),
