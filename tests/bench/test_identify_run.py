@@ -62,6 +62,8 @@ def test_off_the_box_the_datasheet_design_fails_and_the_identified_one_passes(tm
     for key in ("k", "alpha", "beta"):
         assert ident[key] == pytest.approx(truth[key], rel=2e-3), key
         assert abs(ident[key] - truth[key]) < 4 * ident[f"{key}_std"], key
+        lo, hi = ident[f"{key}_ci"]
+        assert lo <= truth[key] <= hi, key              # the 95 % interval holds the truth
         # the design's box holds the drive (the datasheet's does not)
         d = s["identification"]["design"]
         assert abs(d["nominal"][key] - truth[key]) <= d["bounds"][key], key

@@ -43,6 +43,7 @@ def test_the_json_names_the_points_the_coefficients_and_the_margins(sweep_run):
                        ("beta", sc.actuator.beta)):
         lo, hi = ident[f"{key}_ci"]
         assert lo < ident[key] < hi
+        assert lo <= truth <= hi, key                   # the 95 % interval holds the truth
         # SI units, within 0.1 % of the drive's truth and within 4 standard uncertainties
         assert ident[key] == pytest.approx(truth, rel=1e-3), key
         assert abs(ident[key] - truth) < 4 * ident[f"{key}_std"], key
