@@ -10,8 +10,10 @@ the analysis of the fast sweep's captures N times with BLAS held to one thread (
 does) and N times with the library's own threads, to show what the limit is worth here. The
 1-minute load average is printed with the figures: other jobs on the machine slow every one.
 
-``--modes fast`` skips the realistic sweep (it takes over a minute: the capture buffer crosses
-a 1 Mbit/s bus); ``--fd`` uses CAN FD frames.
+Each sweep's identified k, alpha, beta are printed with their relative errors against the
+scenario's truth and whether the 95 % interval holds it (``--scenario FILE`` for another
+drive, e.g. ``examples/offbox_12x.toml``). ``--modes fast`` skips the realistic sweep (it
+takes over a minute: the capture buffer crosses a 1 Mbit/s bus); ``--fd`` uses CAN FD frames.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def _analysis(out, cfg, fmt) -> float:
     return time.perf_counter() - t
 
 
-def _sweep(fast: bool, fd: bool, settings, cfg):
+def _sweep(fast: bool, fd: bool, settings, cfg, scenario: str | None):
     """One default sweep on a fresh embedded board: (outcome, format, connect_s, sweep_wall_s)."""
     from bench.board_client import BoardClient
     from bench.connection import add_link_arguments, open_link
@@ -48,7 +50,8 @@ def _sweep(fast: bool, fd: bool, settings, cfg):
 
     link_args = argparse.ArgumentParser()
     add_link_arguments(link_args)
-    ns = link_args.parse_args((["--fast"] if fast else []) + (["--fd"] if fd else []))
+    ns = link_args.parse_args((["--fast"] if fast else []) + (["--fd"] if fd else [])
+                              + (["--scenario", scenario] if scenario else []))
     t0 = time.perf_counter()
     with open_link(ns) as link:
         board = BoardClient(link.master)
@@ -57,6 +60,23 @@ def _sweep(fast: bool, fd: bool, settings, cfg):
         out = run_sweep(board, cfg, settings)
         t2 = time.perf_counter()
     return out, fmt, t1 - t0, t2 - t1
+
+
+def _errors(out, scenario: str | None) -> dict:
+    """Identified k, alpha, beta against the scenario's truth: value, relative error, 95 %
+    half-width relative to the truth, and whether the interval holds the truth."""
+    from bench.connection import load_scenario
+    from bench.sweep import identification_section
+
+    a = load_scenario(scenario).actuator
+    ident = identification_section(out)["identified"]
+    rows = {}
+    for key, truth in (("k", a.k), ("alpha", a.alpha), ("beta", a.beta)):
+        lo, hi = ident[f"{key}_ci"]
+        rows[key] = {"truth": truth, "identified": ident[key],
+                     "rel_error": ident[key] / truth - 1, "rel_half_width": (hi - lo) / 2 / truth,
+                     "ci_holds_truth": bool(lo <= truth <= hi)}
+    return rows
 
 
 def _row(out, connect_s: float, wall_s: float, fast: bool) -> dict:
@@ -82,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="largest capture per point (default: the bench's; 0: all)")
     parser.add_argument("--repeats", type=int, default=0,
                         help="analysis repeats with and without the BLAS limit (default 0)")
+    parser.add_argument("--scenario", metavar="FILE", default=None,
+                        help="the drive to emulate (default: the paper's DVD 12X drive)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
@@ -97,14 +119,16 @@ def main(argv: list[str] | None = None) -> int:
     settings = SweepSettings() if args.upload_words is None else \
         SweepSettings(upload_words=args.upload_words or None)
     report: dict = {"link": "CAN FD" if args.fd else "classic CAN", "cores": os.cpu_count(),
+                    "scenario": args.scenario or "default (DVD 12X)",
                     "target": {"board_time_s": TARGET_BOARD_TIME_S,
                                "fast_wall_over_board_time": TARGET_WALL_FACTOR}}
     fast_out = None
     for mode in modes:
         fast = mode == "fast"
         load = os.getloadavg()[0]
-        out, fmt, connect_s, wall_s = _sweep(fast, args.fd, settings, cfg)
-        report[mode] = {**_row(out, connect_s, wall_s, fast), "load_1min_before": load}
+        out, fmt, connect_s, wall_s = _sweep(fast, args.fd, settings, cfg, args.scenario)
+        report[mode] = {**_row(out, connect_s, wall_s, fast), "load_1min_before": load,
+                        "identification": _errors(out, args.scenario)}
         if fast:
             fast_out = (out, fmt)
     if args.repeats > 0 and fast_out is not None:
@@ -119,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    print(f"default sweep on the embedded board, {report['link']}, {report['cores']} cores")
+    print(f"default sweep on the embedded board, {report['scenario']}, {report['link']}, "
+          f"{report['cores']} cores")
     print(f"{'mode':10} {'points':>6} {'board s':>8} {'upload MB':>9} {'board work s':>12} "
           f"{'analysis s':>10} {'wall s':>7} {'wall/board':>10}  target")
     for mode in modes:
@@ -131,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['board_work_and_uploads_s']:12.1f} {r['analysis_s']:10.1f} "
               f"{r['sweep_wall_s']:7.1f} {r['wall_over_board_time']:10.2f}  {target}"
               f"  (load {r['load_1min_before']:.1f})")
+    for mode in modes:
+        for key, e in report[mode]["identification"].items():
+            print(f"{mode:10} {key:6} {e['identified']:12.6g} truth {e['truth']:<9g} error "
+                  f"{e['rel_error']:+.2e}  95 % half-width {e['rel_half_width']:.2e}  "
+                  f"interval holds the truth: {'yes' if e['ci_holds_truth'] else 'NO'}")
     if "analysis_one_blas_thread_s" in report:
         print(f"analysis of the fast captures: one BLAS thread "
               f"{report['analysis_one_blas_thread_s']['median']:.1f} s, the library's threads "
