@@ -10,6 +10,7 @@ import tomllib
 import numpy as np
 import pytest
 
+from bench.plan import load_config
 from bench.summary import read_summary
 from emulator import Scenario
 from emulator.disturbance import disk_harmonics
@@ -44,15 +45,25 @@ def test_identify_passes_on_the_default_drive_and_designs_from_the_fit(identify_
     check_one_time_base(check_mcap(identify_run / "session.mcap"))
 
 
-def test_off_the_box_the_datasheet_design_fails_and_the_identified_one_passes(tmp_path):
-    """alpha 0.8x and beta 1.2x nominal (outside the +-10 % box): the datasheet run estimates
-    the disturbance through the wrong plant and its RAM trial fails; --identify measures the
-    plant, estimates the disks' harmonics within 3 %, and passes."""
+def _disturbance_error(summary: dict) -> float:
+    """Largest relative error of the run's 7200 rpm harmonics against the disks' truth."""
+    sc = Scenario.load(OFFBOX)
+    entry = summary["disturbance"]["7200"]
+    true = np.mean([disk_harmonics(sc, d, 7200.0).amplitude_m_s
+                    for d in range(entry["disks"])], axis=0) * 1e3
+    est = np.array([h["amplitude_mm_s"] for h in entry["harmonics"]])
+    return float(np.max(np.abs(est / true[:len(est)] - 1)))
+
+
+def test_off_the_box_the_identified_design_passes(tmp_path):
+    """alpha 0.8x and beta 1.2x nominal, outside the configuration's +-10 % box: --identify
+    measures the plant, estimates the disks' harmonics within 3 %, designs for a box that
+    holds the drive, and passes. (That the datasheet design fails there is the slow test
+    below: a second whole run.)"""
     truth = _truth(OFFBOX)
-    datasheet = tmp_path / "datasheet"
-    assert run_cli("run", "--fast", "--scenario", OFFBOX, "--out", datasheet) == 1
-    sd = read_summary(datasheet / "summary.json")
-    assert sd["outcome"] == "FAIL" and sd["seek"] is None      # nothing was flashed
+    plant = load_config(None).plant
+    for key in ("alpha", "beta"):   # the drive is outside the box the datasheet design covers
+        assert abs(truth[key] - getattr(plant.nominal, key)) > getattr(plant.bounds, key), key
     identified = tmp_path / "identified"
     assert run_cli("run", "--fast", "--identify", "--scenario", OFFBOX,
                    "--out", identified) == 0
@@ -69,17 +80,18 @@ def test_off_the_box_the_datasheet_design_fails_and_the_identified_one_passes(tm
         assert abs(d["nominal"][key] - truth[key]) <= d["bounds"][key], key
     assert abs(0.8 - truth["alpha"] / 420.0) < 1e-9 and abs(1.2 - truth["beta"] / 179e3) < 1e-9
     # the disturbance seen through the identified plant is the disks'
-    sc = Scenario.load(OFFBOX)
-    for which, run in (("identified", s), ("datasheet", sd)):
-        entry = run["disturbance"]["7200"]
-        true = np.mean([disk_harmonics(sc, d, 7200.0).amplitude_m_s
-                        for d in range(entry["disks"])], axis=0) * 1e3
-        est = np.array([h["amplitude_mm_s"] for h in entry["harmonics"]])
-        error = np.max(np.abs(est / true[:len(est)] - 1))
-        if which == "identified":
-            assert error < 0.03
-        else:
-            assert error > 0.05
+    assert _disturbance_error(s) < 0.03
+
+
+@pytest.mark.slow
+def test_off_the_box_the_datasheet_design_fails(tmp_path):
+    """The same drive without --identify: the datasheet run estimates the disturbance through
+    the wrong plant (more than 5 % off) and its RAM trial fails; nothing is flashed."""
+    datasheet = tmp_path / "datasheet"
+    assert run_cli("run", "--fast", "--scenario", OFFBOX, "--out", datasheet) == 1
+    sd = read_summary(datasheet / "summary.json")
+    assert sd["outcome"] == "FAIL" and sd["seek"] is None      # nothing was flashed
+    assert _disturbance_error(sd) > 0.05
 
 
 @pytest.mark.slow
