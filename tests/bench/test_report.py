@@ -133,7 +133,7 @@ def test_outcome_banner_and_steps_that_did_not_run(tmp_path):
                    "limits <= 0.333 mm/s", flash=None, seek=None)
     text = build_report(make_run(tmp_path, summary, figures=(), events=False)).read_text()
     assert 'class="banner FAIL"' in text and "0.52 mm/s outside" in text
-    assert text.count("Not run") == 2
+    assert text.count("Not run") == 3          # flash, seek, and the sweep it did not run
     assert "No figures in this run directory" in text and "No event log" in text
 
 
@@ -227,7 +227,7 @@ def test_a_run_directory_of_schema_version_1_still_rebuilds(tmp_path):
     (run / "summary.json").write_text(json.dumps(summary))
     body = " ".join(parse(build_report(run).read_text()).text)
     assert "max velocity error" in body and "0.42" in body
-    summary["schema_version"] = 3
+    summary["schema_version"] = 4
     (run / "summary.json").write_text(json.dumps(summary))
-    with pytest.raises(UsageError, match="3 is not a version this fineseek reads"):
+    with pytest.raises(UsageError, match="4 is not a version this fineseek reads"):
         build_report(run)
