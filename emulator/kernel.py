@@ -203,26 +203,31 @@ def _ticks_before_wrap(pos: float, dpos: float, n_table: int, limit: int) -> int
 
 @njit(cache=True, inline="always")
 def _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
-                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                 noise_uf_on, defer_uf):
     """One tick of :func:`_sample_block` at disk position ``pos``; returns the rng state."""
     vd = _interpolate(pos, table, slope)
     if noise:
         rng, r = _xorshift(rng)
         vd += noise_vm_std * _gauss_hi(r, edge, gslope)
         if noise_uf_on:
-            noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
+            if defer_uf:
+                rand_b[k] = r
+            else:
+                noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
     pre_vm[k] = vd * inv_vm_lsb + vm_offset
     return rng
 
 
 @njit(cache=True, inline="always")
 def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                 noise_uf_on, defer_uf):
     n_table = table.shape[0] - 1
     pos = _anchor(pos0, dpos, n0, n_table, 1.0 / n_table)
     rng = _sample_tick(np.uint64(0), pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
-                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise,
-                       noise_uf_on)
+                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                       noise_uf_on, defer_uf)
     k = np.uint64(1)
     m = np.uint64(m)
     while k < m:
@@ -233,51 +238,92 @@ def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_st
             pos += dpos
             rng = _sample_tick(j, pos, rng, table, slope, n_table, edge, gslope,
                                noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, noise, noise_uf_on)
+                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
         k = free
         if k < m:
             pos = _advance(pos, dpos, n_table)
             rng = _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope,
                                noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, noise, noise_uf_on)
+                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
             k += np.uint64(1)
     return rng
 
 
 @njit(cache=True)
 def _sample_block(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf):
+                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, defer_uf):
     """The loop-independent part of one block's samples, ticks ``n0 .. n0 + m - 1`` (``n0``
     an anchor). ``pre_vm[k]`` is the v_m ADC input but for the actuator term,
     ``(v_d + noise) / lsb + (bias / lsb + 0.5 + ADC_OFFSET)`` grouped as the plain formula;
-    ``noise_uf[k]`` the u_f noise in LSB (if any). Returns the rng state (unchanged without
-    noise: the generator steps only while some converter has noise)."""
+    ``noise_uf[k]`` the u_f noise in LSB (if any), or with ``defer_uf`` the generator's
+    output of the tick in ``rand_b[k]`` instead: :func:`_uf_block` then draws the sample
+    from it only if it needs it. Returns the rng state (unchanged without noise: the
+    generator steps only while some converter has noise)."""
+    if uf_noise_scale > 0.0 and defer_uf:
+        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+                            noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                            noise_uf, rand_b, True, True, True)
     if uf_noise_scale > 0.0:
         return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf, True, True)
+                            noise_uf, rand_b, True, True, False)
     if noise_vm_std > 0.0:
         return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf, True, False)
+                            noise_uf, rand_b, True, False, False)
     return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                        uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, False, False)
+                        uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b,
+                        False, False, False)
 
 
 @njit(cache=True, inline="always")
-def _uf_block(m, applied, noise_uf, noise_uf_on, dac_to_uf, uf_offset, adc_lo, adc_hi,
-              record, out_uf):
-    """u_f ADC over one block: the held DAC voltage plus its noise. Returns the clip count."""
+def _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, noise_uf_on,
+             deferred, dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
     clips = 0
     for k in range(m):
         scaled = np.float64(applied[k]) * dac_to_uf + uf_offset
         if noise_uf_on:
-            scaled += noise_uf[k]
+            if deferred:
+                scaled += uf_noise_scale * _gauss_lo(rand_b[k], edge, gslope)
+            else:
+                scaled += noise_uf[k]
         code = np.int64(scaled) - ADC_OFFSET
         clips += np.int64((code > adc_hi) | (code < adc_lo))
         if record:
             out_uf[k] = min(max(code, adc_lo), adc_hi)
     return clips
+
+
+@njit(cache=True)
+def _uf_block(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, uf_noise_max,
+              dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
+    """u_f ADC over one block: the held DAC voltage plus its noise (recording: the samples
+    ``noise_uf`` of the sample pass; else drawn here from the generator outputs
+    ``rand_b``, see :func:`_sample_block`). Returns the clip count.
+
+    Without recording only the clip count is wanted, and it is 0 for certain when the held
+    codes of the block keep the converter input at least one code inside its range even with
+    the largest noise sample (``uf_noise_max``, the table's bound): then the pass is skipped.
+    """
+    if not record:
+        lo = applied[0]
+        hi = applied[0]
+        for k in range(1, m):
+            lo = min(lo, applied[k])
+            hi = max(hi, applied[k])
+        # dac_to_uf > 0: the input is monotonic in the code
+        top = np.float64(hi) * dac_to_uf + uf_offset + uf_noise_max
+        bottom = np.float64(lo) * dac_to_uf + uf_offset - uf_noise_max
+        if top < adc_hi + ADC_OFFSET and bottom >= adc_lo + ADC_OFFSET + 1:
+            return 0
+    if uf_noise_scale > 0.0 and record:
+        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+                        False, dac_to_uf, uf_offset, adc_lo, adc_hi, True, out_uf)
+    if uf_noise_scale > 0.0:
+        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+                        True, dac_to_uf, uf_offset, adc_lo, adc_hi, False, out_uf)
+    return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, False, False,
+                    dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf)
 
 
 # Rounding to the nearest code (half up) is floor(x + 0.5); the kernel computes it as
@@ -613,7 +659,6 @@ def run_kernel(n_ticks, mode,
     inv_table = 1.0 / n_table
     slope = table[1:] - table[:-1]
     rng = rng_state[0]
-    noise_uf_on = noise_uf_std > 0.0
     adc_hi = (1 << (adc_bits - 1)) - 1
     adc_lo = -(1 << (adc_bits - 1))
     inv_vm_lsb = 1.0 / vm_lsb
@@ -647,6 +692,11 @@ def run_kernel(n_ticks, mode,
 
     pre_vm = np.empty(BLOCK)
     noise_uf = np.empty(BLOCK)
+    rand_b = np.empty(BLOCK, dtype=np.uint64)
+    # the largest u_f noise sample (LSB): the table's outermost edge, with room for rounding
+    uf_noise_max = uf_noise_scale * max(abs(noise_edge[0]),
+                                        abs(noise_edge[-1]) + abs(noise_slope[-1]) * 1048576.0)
+    uf_noise_max = uf_noise_max * (1.0 + 1e-9) + 1e-9
     applied_b = np.empty(BLOCK, dtype=np.int64)
     has_ref = ref.shape[0] > 0 or inj.shape[0] > 0
     fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
@@ -655,7 +705,7 @@ def run_kernel(n_ticks, mode,
         m = min(BLOCK, n_ticks - n0)
         rng = _sample_block(n0, m, table, slope, pos0, dpos, noise_edge, noise_slope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf)
+                            noise_uf, rand_b, not record)
         ovm = out_vm[n0:n0 + m]
         odac = out_dac[n0:n0 + m]
         ref_b = ref[n0:n0 + m]
@@ -672,9 +722,9 @@ def run_kernel(n_ticks, mode,
         else:
             st = _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st, cst,
                               sections, shifts, hist, pipe, ad2, bd2, stats)
-        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, noise_uf_on, dac_to_uf,
-                                         uf_offset, adc_lo, adc_hi, record,
-                                         out_uf[n0:n0 + m])
+        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, rand_b, noise_edge, noise_slope,
+                                         uf_noise_scale, uf_noise_max, dac_to_uf, uf_offset,
+                                         adc_lo, adc_hi, record, out_uf[n0:n0 + m])
 
     (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     x[0] = i_c
