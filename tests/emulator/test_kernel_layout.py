@@ -100,6 +100,40 @@ def test_runs_split_anywhere_against_blocks_give_the_same_samples(scenario, n):
     assert np.allclose(vd, whole.truth["vd"], rtol=0, atol=1e-15)
 
 
+def _uf_at_its_rail(scenario, scale):
+    """Drives whose u_f input sits at the converter's rail for part of each run: the
+    factory controller with its gain register ``scale`` times higher (the DAC saturates)."""
+    fc = factory_controller(scenario=scenario)
+    drive = Drive(scenario)
+    drive.set_controller(FixedPointController(fc.sections, fc.shifts, fc.gain * scale))
+    return drive
+
+
+@pytest.mark.parametrize("uf_noise_v", [0.0, 6e-5, 2e-3])
+@pytest.mark.parametrize("scale", [1, 40])
+def test_a_run_without_recording_counts_as_a_recorded_one(scenario, uf_noise_v, scale):
+    """Without recording the u_f pass is skipped where no code can clip, and the u_f noise is
+    drawn only where one can: the counters, the state and the noise that follows are those
+    of the same runs recorded (u_f clips in the open loop's sine peaks and, scaled up, in
+    the closed loop)."""
+    sc = scenario.replace(adc={"uf_noise_v": uf_noise_v})
+    runs = [(3000, "regulate", {}), (2500, "inject", {"injection_hz": 300.0,
+                                                      "injection_m_s": 15e-3}),
+            (4100, "openloop", {"injection_hz": 200.0, "injection_v": 0.26}),
+            (2049, "regulate", {})]
+    recorded, quiet = _uf_at_its_rail(sc, scale), _uf_at_its_rail(sc, scale)
+    for n, mode, kwargs in runs:
+        cap = recorded.run(n, mode, record=True, **kwargs)
+        assert quiet.run(n, mode, record=False, **kwargs) is None
+        assert quiet.saturation == recorded.saturation
+        assert np.array_equal(quiet._x, recorded._x)
+        assert np.array_equal(quiet._rng_state, recorded._rng_state)
+    assert recorded.saturation["uf_clip"] > 0 and cap.truth is not None
+    # and what follows is the same run
+    assert np.array_equal(quiet.run(1500, "regulate").codes["uf"],
+                          recorded.run(1500, "regulate").codes["uf"])
+
+
 def test_truth_is_a_mapping_computed_once_on_read(scenario):
     cap = simulate(scenario, 0.002, mode="regulate")
     truth = cap.truth
