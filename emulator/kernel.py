@@ -31,7 +31,10 @@ loop is computed first in loops the compiler vectorizes: the disturbance, the no
 and with them everything of the v_m ADC input but the actuator term (:func:`_sample_block`).
 Then the serial tick loop runs the feedback path only: v_m ADC, DSP, delay line, physics
 (:func:`_plant_step`). Last, the u_f ADC converts the held DAC codes of the block, again
-vectorized (:func:`_uf_block`): u_f feeds nothing back.
+vectorized (:func:`_uf_block`): u_f feeds nothing back. Without recording only its clip count
+is wanted: the sample pass then keeps the generator's output for the u_f converter instead
+of drawing its sample, and the u_f pass draws the samples only for a block where a clip is
+possible (otherwise the count is 0 for certain).
 
 In the closed loop the serial chain from one DAC code to the v_m sample it affects (one or
 more ticks later) would be int -> float, two multiply-adds, float -> int: about 20 cycles of
