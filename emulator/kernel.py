@@ -314,9 +314,11 @@ def _uf_block(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, uf_noi
         for k in range(1, m):
             lo = min(lo, applied[k])
             hi = max(hi, applied[k])
-        # dac_to_uf > 0: the input is monotonic in the code
-        top = np.float64(hi) * dac_to_uf + uf_offset + uf_noise_max
-        bottom = np.float64(lo) * dac_to_uf + uf_offset - uf_noise_max
+        # the input without noise is monotonic in the code: its extremes are at lo and hi
+        at_lo = np.float64(lo) * dac_to_uf + uf_offset
+        at_hi = np.float64(hi) * dac_to_uf + uf_offset
+        top = max(at_lo, at_hi) + uf_noise_max
+        bottom = min(at_lo, at_hi) - uf_noise_max
         if top < adc_hi + ADC_OFFSET and bottom >= adc_lo + ADC_OFFSET + 1:
             return 0
     if uf_noise_scale > 0.0 and record:
@@ -697,9 +699,8 @@ def run_kernel(n_ticks, mode,
     noise_uf = np.empty(BLOCK)
     rand_b = np.empty(BLOCK, dtype=np.uint64)
     # the largest u_f noise sample (LSB): the table's outermost edge, with room for rounding
-    uf_noise_max = uf_noise_scale * max(abs(noise_edge[0]),
-                                        abs(noise_edge[-1]) + abs(noise_slope[-1]) * 1048576.0)
-    uf_noise_max = uf_noise_max * (1.0 + 1e-9) + 1e-9
+    table_max = max(abs(noise_edge[0]), abs(noise_edge[-1]) + abs(noise_slope[-1]) * 1048576.0)
+    uf_noise_max = max(uf_noise_scale, 0.0) * table_max * (1.0 + 1e-9) + 1e-9
     applied_b = np.empty(BLOCK, dtype=np.int64)
     has_ref = ref.shape[0] > 0 or inj.shape[0] > 0
     fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
