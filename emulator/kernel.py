@@ -21,7 +21,8 @@ Per tick ``n`` (time ``t_n = n / loop_rate``), in this order:
    driver current stays inside its limit at both ends of the tick (the first-order current is
    monotonic within a tick, so it then stays inside throughout); otherwise the driver state is
    advanced exactly on its own and the actuator is driven by the clipped mean current of the
-   tick, held constant.
+   tick, held constant. The linear update is evaluated with fused multiply-adds
+   (:func:`_fma`), the same on every machine.
 
 ADCs round to the nearest code (half up) and clip to ``[-2^(b-1), 2^(b-1) - 1]``.
 
@@ -52,7 +53,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
 from numba import njit
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from protocol.dsp_format import DEFAULT_FORMAT
 
@@ -83,6 +87,20 @@ INT32_MAX = 2**31 - 1
 # Fractional bits of the fixed-point v_m code prediction (see the module docstring). The
 # predicted input stays below 2^63 while it is below 2^22 codes (ADC_OFFSET is 2^20).
 PREDICT_BITS = 40
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (IEEE 754 fusedMultiplyAdd, ``llvm.fma.f64``): one
+    instruction where the CPU has FMA, a correctly rounded library call where it has not, so
+    the same result on every machine (unlike ``fastmath``, which lets the compiler choose)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        return builder.call(fn, args)
+    return sig, codegen
 
 
 def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
@@ -348,9 +366,11 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
     input's term ``b2_ u`` (the whole ``w`` when clipping), ``out`` whether the new driver
     current lies outside its limit, ``clipped`` whether this tick ran the clipping model
     (the current was outside its limit at either end, ``out_before`` telling the start)."""
-    i_next = a00 * i_c + b0_ * u
-    rest_q = a10 * i_c + a11 * q + a12 * w
-    rest_w = a20 * i_c + a21 * q + a22 * w
+    # fused multiply-adds, the held input's term last: it is the end of the loop's feedback
+    # chain (DAC code -> state), the state terms are ready earlier
+    i_next = _fma(b0_, u, a00 * i_c)
+    rest_q = _fma(a12, w, _fma(a11, q, a10 * i_c))
+    rest_w = _fma(a22, w, _fma(a21, q, a20 * i_c))
     if out_before or not (abs(i_next) <= current_limit):
         out = not (abs(i_next) <= current_limit)
         i_held = 0.5 * (i_c + i_next)
@@ -361,7 +381,7 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
         q_next = ad2[0, 0] * q + ad2[0, 1] * w + bd2[0] * i_held
         w_next = ad2[1, 0] * q + ad2[1, 1] * w + bd2[1] * i_held
         return i_next, q_next, w_next, w_next, out, True
-    return i_next, b1_ * u + rest_q, b2_ * u + rest_w, rest_w, False, False
+    return i_next, _fma(b1_, u, rest_q), _fma(b2_, u, rest_w), rest_w, False, False
 
 
 @njit(cache=True)
@@ -512,7 +532,7 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
             applied = pipe[wpos]
         applied_b[k] = applied
         # -- physics over [t_n, t_n+1) ------------------------------------------------------
-        rest = (g_i * i_c + g_q * q) + g_w * w      # fixed-point prediction base (see above)
+        rest = _fma(g_w, w, _fma(g_q, q, g_i * i_c))   # fixed-point prediction base
         i_c, q, w, _, out_i, clipped = _plant_step(
             i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
             b0_, b1_, b2_, ad2, bd2, current_limit)
