@@ -21,7 +21,8 @@ Per tick ``n`` (time ``t_n = n / loop_rate``), in this order:
    driver current stays inside its limit at both ends of the tick (the first-order current is
    monotonic within a tick, so it then stays inside throughout); otherwise the driver state is
    advanced exactly on its own and the actuator is driven by the clipped mean current of the
-   tick, held constant.
+   tick, held constant. The linear update is evaluated with fused multiply-adds
+   (:func:`_fma`), the same on every machine.
 
 ADCs round to the nearest code (half up) and clip to ``[-2^(b-1), 2^(b-1) - 1]``.
 
@@ -31,7 +32,10 @@ loop is computed first in loops the compiler vectorizes: the disturbance, the no
 and with them everything of the v_m ADC input but the actuator term (:func:`_sample_block`).
 Then the serial tick loop runs the feedback path only: v_m ADC, DSP, delay line, physics
 (:func:`_plant_step`). Last, the u_f ADC converts the held DAC codes of the block, again
-vectorized (:func:`_uf_block`): u_f feeds nothing back.
+vectorized (:func:`_uf_block`): u_f feeds nothing back. Without recording only its clip count
+is wanted: the sample pass then keeps the generator's output for the u_f converter instead
+of drawing its sample, and the u_f pass draws the samples only for a block where a clip is
+possible (otherwise the count is 0 for certain).
 
 In the closed loop the serial chain from one DAC code to the v_m sample it affects (one or
 more ticks later) would be int -> float, two multiply-adds, float -> int: about 20 cycles of
@@ -49,7 +53,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from llvmlite import ir
 from numba import njit
+from numba.core import cgutils, types
+from numba.extending import intrinsic
 
 from protocol.dsp_format import DEFAULT_FORMAT
 
@@ -80,6 +87,20 @@ INT32_MAX = 2**31 - 1
 # Fractional bits of the fixed-point v_m code prediction (see the module docstring). The
 # predicted input stays below 2^63 while it is below 2^22 codes (ADC_OFFSET is 2^20).
 PREDICT_BITS = 40
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a * b + c`` rounded once (IEEE 754 fusedMultiplyAdd, ``llvm.fma.f64``): one
+    instruction where the CPU has FMA, a correctly rounded library call where it has not, so
+    the same result on every machine (unlike ``fastmath``, which lets the compiler choose)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType()] * 3)
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        return builder.call(fn, args)
+    return sig, codegen
 
 
 def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
@@ -203,26 +224,31 @@ def _ticks_before_wrap(pos: float, dpos: float, n_table: int, limit: int) -> int
 
 @njit(cache=True, inline="always")
 def _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
-                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                 noise_uf_on, defer_uf):
     """One tick of :func:`_sample_block` at disk position ``pos``; returns the rng state."""
     vd = _interpolate(pos, table, slope)
     if noise:
         rng, r = _xorshift(rng)
         vd += noise_vm_std * _gauss_hi(r, edge, gslope)
         if noise_uf_on:
-            noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
+            if defer_uf:
+                rand_b[k] = r
+            else:
+                noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
     pre_vm[k] = vd * inv_vm_lsb + vm_offset
     return rng
 
 
 @njit(cache=True, inline="always")
 def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise, noise_uf_on):
+                 uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                 noise_uf_on, defer_uf):
     n_table = table.shape[0] - 1
     pos = _anchor(pos0, dpos, n0, n_table, 1.0 / n_table)
     rng = _sample_tick(np.uint64(0), pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
-                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, noise,
-                       noise_uf_on)
+                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
+                       noise_uf_on, defer_uf)
     k = np.uint64(1)
     m = np.uint64(m)
     while k < m:
@@ -233,51 +259,94 @@ def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_st
             pos += dpos
             rng = _sample_tick(j, pos, rng, table, slope, n_table, edge, gslope,
                                noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, noise, noise_uf_on)
+                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
         k = free
         if k < m:
             pos = _advance(pos, dpos, n_table)
             rng = _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope,
                                noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, noise, noise_uf_on)
+                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
             k += np.uint64(1)
     return rng
 
 
 @njit(cache=True)
 def _sample_block(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf):
+                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, defer_uf):
     """The loop-independent part of one block's samples, ticks ``n0 .. n0 + m - 1`` (``n0``
     an anchor). ``pre_vm[k]`` is the v_m ADC input but for the actuator term,
     ``(v_d + noise) / lsb + (bias / lsb + 0.5 + ADC_OFFSET)`` grouped as the plain formula;
-    ``noise_uf[k]`` the u_f noise in LSB (if any). Returns the rng state (unchanged without
-    noise: the generator steps only while some converter has noise)."""
+    ``noise_uf[k]`` the u_f noise in LSB (if any), or with ``defer_uf`` the generator's
+    output of the tick in ``rand_b[k]`` instead: :func:`_uf_block` then draws the sample
+    from it only if it needs it. Returns the rng state (unchanged without noise: the
+    generator steps only while some converter has noise)."""
+    if uf_noise_scale > 0.0 and defer_uf:
+        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+                            noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                            noise_uf, rand_b, True, True, True)
     if uf_noise_scale > 0.0:
         return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf, True, True)
+                            noise_uf, rand_b, True, True, False)
     if noise_vm_std > 0.0:
         return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf, True, False)
+                            noise_uf, rand_b, True, False, False)
     return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
-                        uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, False, False)
+                        uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b,
+                        False, False, False)
 
 
 @njit(cache=True, inline="always")
-def _uf_block(m, applied, noise_uf, noise_uf_on, dac_to_uf, uf_offset, adc_lo, adc_hi,
-              record, out_uf):
-    """u_f ADC over one block: the held DAC voltage plus its noise. Returns the clip count."""
+def _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, noise_uf_on,
+             deferred, dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
     clips = 0
     for k in range(m):
         scaled = np.float64(applied[k]) * dac_to_uf + uf_offset
         if noise_uf_on:
-            scaled += noise_uf[k]
+            if deferred:
+                scaled += uf_noise_scale * _gauss_lo(rand_b[k], edge, gslope)
+            else:
+                scaled += noise_uf[k]
         code = np.int64(scaled) - ADC_OFFSET
         clips += np.int64((code > adc_hi) | (code < adc_lo))
         if record:
             out_uf[k] = min(max(code, adc_lo), adc_hi)
     return clips
+
+
+@njit(cache=True)
+def _uf_block(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, uf_noise_max,
+              dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
+    """u_f ADC over one block: the held DAC voltage plus its noise (recording: the samples
+    ``noise_uf`` of the sample pass; else drawn here from the generator outputs
+    ``rand_b``, see :func:`_sample_block`). Returns the clip count.
+
+    Without recording only the clip count is wanted, and it is 0 for certain when the held
+    codes of the block keep the converter input at least one code inside its range even with
+    the largest noise sample (``uf_noise_max``, the table's bound): then the pass is skipped.
+    """
+    if not record:
+        lo = applied[0]
+        hi = applied[0]
+        for k in range(1, m):
+            lo = min(lo, applied[k])
+            hi = max(hi, applied[k])
+        # the input without noise is monotonic in the code: its extremes are at lo and hi
+        at_lo = np.float64(lo) * dac_to_uf + uf_offset
+        at_hi = np.float64(hi) * dac_to_uf + uf_offset
+        top = max(at_lo, at_hi) + uf_noise_max
+        bottom = min(at_lo, at_hi) - uf_noise_max
+        if top < adc_hi + ADC_OFFSET and bottom >= adc_lo + ADC_OFFSET + 1:
+            return 0
+    if uf_noise_scale > 0.0 and record:
+        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+                        False, dac_to_uf, uf_offset, adc_lo, adc_hi, True, out_uf)
+    if uf_noise_scale > 0.0:
+        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+                        True, dac_to_uf, uf_offset, adc_lo, adc_hi, False, out_uf)
+    return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, False, False,
+                    dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf)
 
 
 # Rounding to the nearest code (half up) is floor(x + 0.5); the kernel computes it as
@@ -297,9 +366,11 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
     input's term ``b2_ u`` (the whole ``w`` when clipping), ``out`` whether the new driver
     current lies outside its limit, ``clipped`` whether this tick ran the clipping model
     (the current was outside its limit at either end, ``out_before`` telling the start)."""
-    i_next = a00 * i_c + b0_ * u
-    rest_q = a10 * i_c + a11 * q + a12 * w
-    rest_w = a20 * i_c + a21 * q + a22 * w
+    # fused multiply-adds, the held input's term last: it is the end of the loop's feedback
+    # chain (DAC code -> state), the state terms are ready earlier
+    i_next = _fma(b0_, u, a00 * i_c)
+    rest_q = _fma(a12, w, _fma(a11, q, a10 * i_c))
+    rest_w = _fma(a22, w, _fma(a21, q, a20 * i_c))
     if out_before or not (abs(i_next) <= current_limit):
         out = not (abs(i_next) <= current_limit)
         i_held = 0.5 * (i_c + i_next)
@@ -310,7 +381,7 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
         q_next = ad2[0, 0] * q + ad2[0, 1] * w + bd2[0] * i_held
         w_next = ad2[1, 0] * q + ad2[1, 1] * w + bd2[1] * i_held
         return i_next, q_next, w_next, w_next, out, True
-    return i_next, b1_ * u + rest_q, b2_ * u + rest_w, rest_w, False, False
+    return i_next, _fma(b1_, u, rest_q), _fma(b2_, u, rest_w), rest_w, False, False
 
 
 @njit(cache=True)
@@ -461,7 +532,7 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
             applied = pipe[wpos]
         applied_b[k] = applied
         # -- physics over [t_n, t_n+1) ------------------------------------------------------
-        rest = (g_i * i_c + g_q * q) + g_w * w      # fixed-point prediction base (see above)
+        rest = _fma(g_w, w, _fma(g_q, q, g_i * i_c))   # fixed-point prediction base
         i_c, q, w, _, out_i, clipped = _plant_step(
             i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
             b0_, b1_, b2_, ad2, bd2, current_limit)
@@ -613,7 +684,6 @@ def run_kernel(n_ticks, mode,
     inv_table = 1.0 / n_table
     slope = table[1:] - table[:-1]
     rng = rng_state[0]
-    noise_uf_on = noise_uf_std > 0.0
     adc_hi = (1 << (adc_bits - 1)) - 1
     adc_lo = -(1 << (adc_bits - 1))
     inv_vm_lsb = 1.0 / vm_lsb
@@ -647,6 +717,10 @@ def run_kernel(n_ticks, mode,
 
     pre_vm = np.empty(BLOCK)
     noise_uf = np.empty(BLOCK)
+    rand_b = np.empty(BLOCK, dtype=np.uint64)
+    # the largest u_f noise sample (LSB): the table's outermost edge, with room for rounding
+    table_max = max(abs(noise_edge[0]), abs(noise_edge[-1]) + abs(noise_slope[-1]) * 1048576.0)
+    uf_noise_max = max(uf_noise_scale, 0.0) * table_max * (1.0 + 1e-9) + 1e-9
     applied_b = np.empty(BLOCK, dtype=np.int64)
     has_ref = ref.shape[0] > 0 or inj.shape[0] > 0
     fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
@@ -655,7 +729,7 @@ def run_kernel(n_ticks, mode,
         m = min(BLOCK, n_ticks - n0)
         rng = _sample_block(n0, m, table, slope, pos0, dpos, noise_edge, noise_slope, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                            noise_uf)
+                            noise_uf, rand_b, not record)
         ovm = out_vm[n0:n0 + m]
         odac = out_dac[n0:n0 + m]
         ref_b = ref[n0:n0 + m]
@@ -672,9 +746,9 @@ def run_kernel(n_ticks, mode,
         else:
             st = _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st, cst,
                               sections, shifts, hist, pipe, ad2, bd2, stats)
-        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, noise_uf_on, dac_to_uf,
-                                         uf_offset, adc_lo, adc_hi, record,
-                                         out_uf[n0:n0 + m])
+        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, rand_b, noise_edge, noise_slope,
+                                         uf_noise_scale, uf_noise_max, dac_to_uf, uf_offset,
+                                         adc_lo, adc_hi, record, out_uf[n0:n0 + m])
 
     (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     x[0] = i_c
