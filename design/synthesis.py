@@ -73,7 +73,6 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 import scipy.linalg as sla
-import scipy.signal
 
 from design.config import SynthesisOptions
 from design.errors import DesignError, InfeasibleError, SynthesisFailure, VerificationError
@@ -316,17 +315,22 @@ def condition_controller(controller: control.StateSpace, f_max_hz: float
     return slow * control.ss([[-w_max]], [[w_max]], [[1.0]], [[0.0]])
 
 
-#: A controller pole or zero pair damped more than this is made a real (critically damped)
-#: pair: see :func:`realify_pairs`.
+#: A controller pole or zero pair damped more than this is made a real pair: see
+#: :func:`realify_pairs`.
 NEAR_REAL_ZETA = 0.9
+#: The real pair's roots are ``w * r`` and ``w / r``: distinct (a double root is a defective
+#: matrix whose computed eigenvalues split by sqrt(eps) into a complex pair again), with the
+#: natural frequency and DC value kept and a damping of ``(r + 1/r) / 2`` = 1.005.
+REAL_PAIR_SPREAD = 1.1
 
 
 def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZETA
                   ) -> control.StateSpace:
-    """Complex pole and zero pairs damped more than ``zeta_min`` made critically damped.
+    """Complex pole and zero pairs damped more than ``zeta_min`` made real.
 
-    ``s^2 + 2 zeta w s + w^2`` becomes ``(s + w)^2``: the same natural frequency and DC value,
-    at most ``(1 - zeta) / zeta`` (11 % at zeta = 0.9) off at ``w`` and less elsewhere. A
+    ``s^2 + 2 zeta w s + w^2`` becomes ``(s + w r)(s + w / r)`` (``r`` =
+    :data:`REAL_PAIR_SPREAD`): the same natural frequency and DC value, at most
+    ``(1.005 - zeta) / zeta`` (12 % at zeta = 0.9) off at ``w`` and less elsewhere. A
     near-real complex pair near z = 1 at 500 kHz cannot be held by 32-bit second-order
     sections: its section's value at z = 1 is a few tens of coefficient LSBs, so rounding
     moves the controller's low-frequency gain by percent. Two real roots can each go into
@@ -352,7 +356,7 @@ def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZE
         out = [x for x in r if not near_real(np.array([x]))[0]
                and not near_real(np.array([np.conj(x)]))[0]]
         for x in r[near_real(r)]:
-            out += [-abs(x), -abs(x)]
+            out += [-abs(x) * REAL_PAIR_SPREAD, -abs(x) / REAL_PAIR_SPREAD]
         return np.asarray(out, dtype=complex)
 
     new_p, new_z = realify(poles), realify(zeros)
@@ -369,13 +373,32 @@ def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZE
 
 def _cascade(zeros: np.ndarray, poles: np.ndarray, k: float) -> control.StateSpace:
     """A well-conditioned state space of ``k prod(s - z) / prod(s - p)``: a series of first-
-    and second-order real sections (scipy's minimal pairing), each
-    in balanced form, instead of the ill-conditioned polynomial coefficients."""
-    sos = scipy.signal.zpk2sos(zeros, poles, 1.0, pairing="minimal", analog=True)
+    and second-order real sections, each in balanced form, instead of the ill-conditioned
+    polynomial coefficients of the whole (``len(zeros) <= len(poles)``)."""
+
+    def split(r: np.ndarray) -> tuple[list[np.ndarray], list[complex]]:
+        pairs = [np.array([x, np.conj(x)]) for x in r if x.imag > 1e-12 * abs(x)]
+        reals = [complex(x.real) for x in r if abs(x.imag) <= 1e-12 * abs(x)]
+        return pairs, reals
+
+    p_pairs, p_reals = split(np.asarray(poles, dtype=complex))
+    while len(p_reals) >= 2:
+        p_pairs.append(np.array([p_reals.pop(), p_reals.pop()]))
+    groups = [[g, np.zeros(0, dtype=complex)] for g in p_pairs]
+    groups += [[np.array(p_reals), np.zeros(0, dtype=complex)]] if p_reals else []
+    z_pairs, z_reals = split(np.asarray(zeros, dtype=complex))
+    for g in groups:                       # complex zero pairs into second-order sections
+        if z_pairs and g[0].size == 2:
+            g[1] = z_pairs.pop()
+    for g in groups:                       # then the real zeros wherever there is room
+        while z_reals and g[1].size < g[0].size:
+            g[1] = np.append(g[1], z_reals.pop())
+    if z_pairs or z_reals:
+        raise DesignError("controller with more zeros than poles")
     sys = control.ss([], [], [], [[float(k)]])
-    for row in sos:
-        b, a = np.trim_zeros(row[:3], "f"), np.trim_zeros(row[3:], "f")
-        sys = control.series(sys, control.ss(control.tf(b, a)))
+    for den_roots, num_roots in groups:
+        num = np.real(np.poly(num_roots)) if num_roots.size else np.array([1.0])
+        sys = control.series(sys, control.ss(control.tf(num, np.real(np.poly(den_roots)))))
     A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     Ab, (scale, _) = sla.matrix_balance(A, permute=False, separate=True)
     return control.ss(Ab, B / scale[:, None], C * scale[None, :], D)

@@ -198,14 +198,16 @@ def test_near_real_pairs_become_critically_damped_with_the_dc_gain_kept():
     p = np.array([-200 + 50j, -200 - 50j, -5.0, -3000.0, -2e5])  # zeta 0.97
     c = control.ss(control.zpk(z, p, 1e8))
     r = synthesis.realify_pairs(c)
+    w0 = abs(p[0])
     assert np.allclose(np.sort(np.linalg.eigvals(r.A).real),
-                       np.sort([-2e5, -3000, -abs(p[0]), -abs(p[0]), -5.0]), rtol=1e-6)
-    assert np.max(np.abs(np.imag(np.linalg.eigvals(r.A)))) < 1e-6
+                       np.sort([-2e5, -3000, -1.1 * w0, -w0 / 1.1, -5.0]), rtol=1e-6)
+    assert np.all(np.imag(np.linalg.eigvals(r.A)) == 0)      # real and distinct
+    assert np.all(np.abs(np.imag(control.zeros(r))) < 1e-9 * np.abs(control.zeros(r)))
     w = np.geomspace(1e-2, 1e6, 300)
     ratio = np.abs(r(1j * w) / c(1j * w))
     assert abs(ratio[0] - 1) < 1e-7
     zeta = 75 / abs(z[0])
-    assert np.max(np.abs(ratio - 1)) < (1 - zeta) / zeta
+    assert np.max(np.abs(ratio - 1)) < (1.005 - zeta) / zeta
     # a controller without such pairs is returned as it is
     plain = control.ss(control.zpk([-1000.0], [-200 + 300j, -200 - 300j, -5.0], 1e6))
     assert synthesis.realify_pairs(plain) is plain
