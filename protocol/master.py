@@ -279,6 +279,7 @@ class Master:
         steps: tuple[Step, ...],
         skip_first: bool = False,
         decode: Callable[[list[bytes]], Any] | None = None,
+        op: Operation | None = None,
     ) -> Any:
         """Run ``steps`` and return ``decode(responses of the last step)`` (or the responses).
 
@@ -286,10 +287,12 @@ class Master:
         stale or truncated packet --, a refusal) goes to :attr:`policy`, and the exchange is
         repeated, resynchronized or given up as it decides. ``skip_first`` leaves out the
         first step on the first attempt only (a SET_MTA to where the MTA already points).
+        ``op`` overrides what the policy is told about the exchange (default: the core's
+        :func:`~protocol.master_core.exchange_operation`).
         """
         attempt = 0
         busy_since: float | None = None
-        op = exchange_operation(steps, self.core.connected)
+        op = op or exchange_operation(steps, self.core.connected)
         while True:
             try:
                 responses: list[bytes] = []
@@ -520,18 +523,80 @@ class Master:
         for chunk in chunks:
             skip = chunk.steps[0].command == Command.SET_MTA and mta == chunk.address
             mta = None
+            repeats = self.stats["repeats"] + self.stats["synch"]
+            command = chunk.steps[-1].command
             if collect:
                 result = self._upload_chunk(chunk, skip)
+            elif command == Command.DOWNLOAD:
+                result = self._write_chunk(chunk, skip, Scope.DOWNLOAD_BLOCK)
+            elif command == Command.PROGRAM:
+                result = self._write_chunk(chunk, skip, Scope.PROGRAM_BLOCK)
             else:
                 result = self._exchange(chunk.steps, skip)
-            if chunk.steps[-1].command != Command.SHORT_UPLOAD:
-                mta = chunk.address + chunk.length  # UPLOAD/DOWNLOAD/PROGRAM post-increment
+            # UPLOAD/DOWNLOAD/PROGRAM post-increment the MTA; after a recovery, set it again
+            if (command != Command.SHORT_UPLOAD
+                    and self.stats["repeats"] + self.stats["synch"] == repeats):
+                mta = chunk.address + chunk.length
             if collect:
                 out += result
             done += chunk.length
             if progress is not None:
                 progress(done, total)
         return bytes(out)
+
+    def _write_chunk(self, chunk: Chunk, skip: bool, scope: Scope, attempt: int = 0) -> None:
+        """One DOWNLOAD or PROGRAM block, as the policy says after a failure.
+
+        A RAM block (DOWNLOAD, at its own SET_MTA) whose repeats failed is split in halves,
+        each with the full repeat budget. A program block is never sent again blindly: flash
+        is programmed once per erase, and a lost answer looks like a lost block. Its range's
+        BUILD_CHECKSUM decides (:meth:`~protocol.master_core.RetryPolicy.program_block`): the
+        block is there (done), the range is still erased (send it again, in halves), or
+        anything else (raise: only erasing again repairs it).
+        """
+        packets = len(chunk.steps[-1].packets)
+        op = Operation(chunk.steps[-1].command, scope, connected=self.core.connected,
+                       packets=packets)
+        try:
+            self._exchange(chunk.steps, skip)
+            return
+        except XcpError as exc:
+            action = self.policy.decide(op, exc, attempt)
+            if action == Action.CHECK:
+                action = self._check_program_block(chunk, op, attempt, exc)
+            if action == Action.DONE:
+                return
+            if action == Action.SPLIT:
+                halves = self.core.split_write(chunk)
+                self.stats["splits"] = self.stats.get("splits", 0) + 1
+                log.warning("%s block 0x%08X+%d failed (%s); sending it again in halves",
+                            op.command.name, chunk.address, chunk.length, exc)
+                for half in halves:
+                    self._write_chunk(half, False, scope)
+                return
+            if action == Action.RETRY:
+                self.stats["repeats"] += 1
+                self._write_chunk(chunk, False, scope, attempt + 1)
+                return
+            raise
+
+    def _check_program_block(self, chunk: Chunk, op: Operation, attempt: int,
+                             error: XcpError) -> Action:
+        """Read back what a failed program block left in its range; the policy decides."""
+        (check,) = self.core.checksum_chunks(chunk.address, chunk.length, chunk.length)
+        kind, written = self._exchange(check.steps, decode=lambda r: decode_checksum(r[0]))
+        if kind != ChecksumType.XCP_CRC_32:
+            return Action.GIVE_UP
+        erased = zlib.crc32(bytes([self.ERASED_BYTE]) * chunk.length)
+        action = self.policy.program_block(op, written, zlib.crc32(chunk.data), erased, attempt)
+        log.warning("program block 0x%08X+%d failed (%s): the range reads %s -> %s",
+                    chunk.address, chunk.length, error,
+                    "written" if written == zlib.crc32(chunk.data) else
+                    "erased" if written == erased else "neither erased nor written", action)
+        return action
+
+    #: what an erased flash byte reads (the board's convention)
+    ERASED_BYTE = 0xFF
 
     def _upload_chunk(self, chunk: Chunk, skip: bool) -> bytes:
         """One upload block, repeated as :meth:`_exchange` does; if it still fails on a lossy
@@ -660,7 +725,12 @@ class Master:
         return self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
+        """Compare the slave's BUILD_CHECKSUM of ``address`` with CRC-32 of ``data``.
+
+        A mismatch is asked again (:attr:`policy`, scope ``verify``): a truncated, padded
+        answer on CAN reads as a wrong checksum, and only a repeated one is believed."""
         start = 0
+        mismatches = 0
         while start < len(data):
             length = min(self.checksum_block, len(data) - start)
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
@@ -672,17 +742,28 @@ class Master:
                     raise
                 self.checksum_block = max_checksum_block(exc) or length
                 continue
+            expected = zlib.crc32(data[start : start + length])
+            error: XcpVerifyError | None = None
             if kind != ChecksumType.XCP_CRC_32:
-                raise XcpVerifyError(
+                error = XcpVerifyError(
                     f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"
                 )
-            expected = zlib.crc32(data[start : start + length])
-            if value != expected:
-                self.stats["verify_failures"] += 1
-                raise XcpVerifyError(
+            elif value != expected:
+                error = XcpVerifyError(
                     f"CRC-32 of 0x{address + start:08X}+{length}: slave 0x{value:08X}, "
                     f"host 0x{expected:08X}"
                 )
+            if error is not None:
+                op = Operation(Command.BUILD_CHECKSUM, Scope.VERIFY,
+                               connected=self.core.connected)
+                if self.policy.decide(op, error, mismatches) != Action.RETRY:
+                    self.stats["verify_failures"] += 1
+                    raise error
+                mismatches += 1
+                self.stats["repeats"] += 1
+                log.debug("checksum disagreed (%s); asking again", error)
+                continue
+            mismatches = 0
             start += length
 
     def verified_upload(
@@ -701,18 +782,40 @@ class Master:
     def unlock(self, resource: Resource) -> Resource:
         """Unlock ``resource`` (CAL_PAG or PGM) by seed and key; return what stays protected.
 
+        The whole exchange (GET_SEED, its continuations, the key in UNLOCK packets) is
+        repeated from a new seed after a timeout, a malformed answer or the refusal a lost
+        frame causes (:attr:`policy`, scope ``unlock``): GET_SEED mode 0 makes the slave
+        forget the old seed and any half-sent key, and a key accepted whose answer was lost
+        shows as an unprotected resource (seed length 0).
+
         Raises
         ------
         XcpResponseError
-            ERR_ACCESS_LOCKED when the key is wrong (the slave then disconnects).
+            ERR_ACCESS_LOCKED when the key is wrong (the slave then disconnects);
+            ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE while the slave refuses seeds.
         """
         self._require_connected()
         resource = Resource(resource)
+        attempt = 0
+        while True:
+            try:
+                return self._unlock_once(resource)
+            except XcpError as exc:
+                op = Operation(Command.UNLOCK, Scope.UNLOCK, connected=self.core.connected)
+                if self.policy.decide(op, exc, attempt) != Action.RETRY:
+                    raise
+                attempt += 1
+                self.stats["repeats"] += 1
+                log.warning("repeating the seed/key exchange for %s after: %s",
+                            resource.name, exc)
+
+    def _unlock_once(self, resource: Resource) -> Resource:
         remaining, seed = decode_seed(
             self._command(GET_SEED.request.pack(mode=0, resource=resource))
         )
         if remaining == 0:
             log.info("%s is not protected", resource.name)
+            self.protection &= ~resource
             return self.protection
         seed_bytes = bytearray(seed[:remaining])
         while len(seed_bytes) < remaining:
@@ -735,13 +838,11 @@ class Master:
                     Command.UNLOCK,
                 ) from exc
             raise
-        self.protection = decode_unlock(response)
-        if self.protection & resource:
-            raise XcpResponseError(
-                f"UNLOCK accepted but {resource.name} still protected",
-                ErrorCode.ERR_ACCESS_LOCKED,
-                Command.UNLOCK,
-            )
+        protection = decode_unlock(response)
+        if protection & resource:
+            # an answer that contradicts the accepted key (a damaged frame): ask again
+            raise XcpPacketError(f"UNLOCK accepted but {resource.name} still protected")
+        self.protection = protection
         log.info("%s unlocked", resource.name)
         return self.protection
 
@@ -801,7 +902,10 @@ class Master:
         data = bytes(data)
         chunks = self.core.program_chunks(address, data)
         self._run_chunks(chunks, progress, len(data), False)
-        self._command(PROGRAM.request.pack(n=0), "t5")  # end of the memory segment
+        # end of the memory segment: it programs nothing, so its repeat is harmless
+        end = Step(Command.PROGRAM, (PROGRAM.request.pack(n=0),), 1, "t5")
+        self._exchange((end,), op=Operation(Command.PROGRAM, Scope.EXCHANGE, idempotent=True,
+                                            connected=self.core.connected))
         if verify:
             self._verify(address, data)
 

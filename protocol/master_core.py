@@ -12,11 +12,12 @@ core takes the largest multiple of a packet's payload below that, so that no res
 packet of a block travels half empty: 252 bytes (36 x 7) on classic CAN, 252 (4 x 63) on
 64-byte CAN FD, MAX_CTO - 1 on SxI. Master blocks likewise carry multiples of MAX_CTO - 2.
 
-Retries. :class:`RetryPolicy` decides what the master does when an exchange, an upload block,
-a whole upload or download, a careful-mode block or a command sequence fails:
-``policy.decide(operation, error, attempt) -> Action`` (retry, resynchronize with SYNCH then
-retry, wait out a busy slave, split the block, switch to careful mode, shrink the checksum
-block, or give up). It is a pure function of what failed and how often; the blocking
+Retries. :class:`RetryPolicy` decides what the master does when an exchange, an upload,
+download or program block, a whole upload or download, a careful-mode block, a checksum, the
+seed/key exchange or a command sequence fails: ``policy.decide(operation, error, attempt) ->
+Action`` (retry, resynchronize with SYNCH then retry, wait out a busy slave, split the block,
+check what a program block left in flash, switch to careful mode, shrink the checksum block,
+or give up). It is a pure function of what failed and how often; the blocking
 :class:`~protocol.master.Master` only carries the action out.
 """
 
@@ -71,11 +72,13 @@ class Step:
 
 @dataclass(frozen=True)
 class Chunk:
-    """A repeatable unit of a transfer: ``length`` bytes at ``address``."""
+    """A repeatable unit of a transfer: ``length`` bytes at ``address``; ``data`` holds the
+    bytes a write chunk (DOWNLOAD or PROGRAM block) carries, so that it can be re-planned."""
 
     address: int
     length: int
     steps: tuple[Step, ...]
+    data: bytes = b""
 
 
 # -- retry policy ----------------------------------------------------------------------------
@@ -87,7 +90,12 @@ class Action(StrEnum):
     RETRY = "retry"                           # repeat (stale packets flushed first)
     RESYNC_RETRY = "resync, retry"            # SYNCH, then repeat
     WAIT_RETRY = "wait, retry"                # the slave is busy: wait a little, repeat
-    SPLIT = "split"                           # repeat an upload block as two halves
+    SPLIT = "split"                           # repeat an upload or download block as two
+    #                                           halves (a program block: after CHECK said
+    #                                           the range is still erased)
+    CHECK = "check"                           # BUILD_CHECKSUM a failed program block's range,
+    #                                           then :meth:`RetryPolicy.program_block` decides
+    DONE = "done"                             # the block is in flash already (answer lost)
     CAREFUL = "careful"                       # redo an upload in small verified blocks
     SHRINK = "shrink"                         # BUILD_CHECKSUM in the slave's largest block
 
@@ -98,6 +106,10 @@ class Scope(StrEnum):
     EXCHANGE = "exchange"             # the packets of one chunk or of one command
     SEQUENCE = "sequence"             # CONNECT's or GET_ID's commands, repeated as a whole
     UPLOAD_BLOCK = "upload block"     # an UPLOAD chunk whose exchange gave up
+    DOWNLOAD_BLOCK = "download block"  # a DOWNLOAD chunk (RAM) whose exchange gave up
+    PROGRAM_BLOCK = "program block"   # a PROGRAM chunk whose exchange failed
+    UNLOCK = "unlock"                 # GET_SEED + UNLOCK, repeated as a whole (a new seed)
+    VERIFY = "verify"                 # an end-to-end BUILD_CHECKSUM that disagreed
     UPLOAD = "upload"                 # a whole upload whose fast path failed
     CAREFUL_BLOCK = "careful block"   # one small verified block of a careful upload
     DOWNLOAD = "download"             # a whole download whose end-to-end check failed
@@ -122,7 +134,8 @@ class Operation:
     connected : bool
         A session is up (else no SYNCH: the slave would not answer it).
     packets : int
-        Response packets of an upload block (1: nothing left to split).
+        Packets of an upload block's response or of a download or program block (1: nothing
+        left to split).
     verified : bool
         An upload with its end-to-end check (careful mode needs it).
     length : int
@@ -145,10 +158,17 @@ IDEMPOTENT = frozenset({
     Command.CONNECT, Command.GET_STATUS, Command.GET_COMM_MODE_INFO, Command.SHORT_UPLOAD,
     Command.SHORT_DOWNLOAD, Command.SET_CAL_PAGE, Command.GET_CAL_PAGE, Command.COPY_CAL_PAGE})
 #: Commands an exchange may repeat when it starts with its own SET_MTA (the repeat starts at
-#: the same address). Not the PGM commands: flash is programmed once per erase; not GET_ID's
-#: uploads, which follow the MTA GET_ID set (its whole sequence is repeated instead).
+#: the same address). PROGRAM_CLEAR too: erasing a range twice leaves it as erasing it once
+#: does, and nothing is programmed between the two (the master waits for the answer). Not
+#: PROGRAM: flash is programmed once per erase (a failed program block is checked instead,
+#: :meth:`RetryPolicy.program_block`); not GET_ID's uploads, which follow the MTA GET_ID set
+#: (its whole sequence is repeated instead).
 IDEMPOTENT_FROM_MTA = frozenset({
-    Command.UPLOAD, Command.DOWNLOAD, Command.DOWNLOAD_MAX, Command.BUILD_CHECKSUM})
+    Command.UPLOAD, Command.DOWNLOAD, Command.DOWNLOAD_MAX, Command.BUILD_CHECKSUM,
+    Command.PROGRAM_CLEAR})
+#: Commands that carry their own address: a damaged (truncated, padded) one can be answered
+#: ERR_OUT_OF_RANGE, and its repeat sends the address again
+_OWN_ADDRESS = frozenset({Command.SHORT_UPLOAD, Command.SHORT_DOWNLOAD})
 
 
 def exchange_operation(steps: tuple[Step, ...], connected: bool) -> Operation:
@@ -195,6 +215,15 @@ class RetryPolicy:
                             GET_ID: a timeout or a malformed answer               left)
     upload block            timeout, malformed, a lost-frame refusal; more than   split
                             one packet; connected
+    download block          the same (a RAM block at its own SET_MTA)              split
+    program block           any failure but a permanent refusal; connected        check
+    program block, checked  the range holds the block                             done
+                            the range is still erased: more than one packet       split
+                            (one packet: repeats left)                            retry
+                            anything else (torn, or no repeats left)              give up
+    unlock                  timeout, malformed, a lost-frame refusal; repeats     retry (a new
+                            left (not a rejected key: the slave disconnected)     seed)
+    verify                  a checksum mismatch, repeats left (a damaged answer)  retry
     upload                  any failure but a permanent refusal; verified;        careful
                             connected
     careful block           any failure but a permanent refusal, fewer than       retry
@@ -273,7 +302,8 @@ class RetryPolicy:
                 or (code == ErrorCode.ERR_CMD_SYNCH and op.command != Command.SYNCH)
                 # the SET_MTA this exchange starts with may have been cut short or lost,
                 # leaving the slave's MTA elsewhere; the repeat sends it again
-                or (code == ErrorCode.ERR_OUT_OF_RANGE and op.starts_with_mta))
+                or (code == ErrorCode.ERR_OUT_OF_RANGE
+                    and (op.starts_with_mta or op.command in _OWN_ADDRESS)))
 
     def _sequence(self, op: Operation, error: XcpError, attempt: int,
                   waited_s: float) -> Action:
@@ -293,6 +323,70 @@ class RetryPolicy:
         if not isinstance(error, XcpTimeoutError | XcpPacketError | XcpResponseError):
             return Action.GIVE_UP
         return Action.SPLIT if op.packets > 1 and op.connected else Action.GIVE_UP
+
+    def _download_block(self, op: Operation, error: XcpError, attempt: int,
+                        waited_s: float) -> Action:
+        # a RAM block written again at its own SET_MTA writes the same bytes: halves are safe
+        return self._upload_block(op, error, attempt, waited_s)
+
+    def _program_block(self, op: Operation, error: XcpError, attempt: int,
+                       waited_s: float) -> Action:
+        # the block may or may not be in flash (a lost answer, or a lost frame of the block):
+        # only the flash itself can say, so read its checksum before anything is sent again
+        if not op.connected or self._permanent(error) or not self._transient(error):
+            return Action.GIVE_UP
+        return Action.CHECK
+
+    def program_block(self, op: Operation, written: int, data: int, erased: int,
+                      attempt: int) -> Action:
+        """What to do about a failed program block, once its range has been checksummed.
+
+        Parameters
+        ----------
+        op : Operation
+            The block (``packets``: how many packets it has).
+        written : int
+            CRC-32 the slave reports for the block's range.
+        data : int
+            CRC-32 of the block's data.
+        erased : int
+            CRC-32 of the range erased (all 0xFF).
+        attempt : int
+            Repeats of this block already made.
+
+        Returns
+        -------
+        Action
+            DONE (the range holds the block: only the answer was lost), SPLIT (still erased:
+            send it again as two halves, each of which may fail on its own), RETRY (still
+            erased, one packet, repeats left), GIVE_UP (anything else: torn, a stray write;
+            only erasing again repairs it).
+        """
+        if written == data:
+            return Action.DONE
+        if written != erased:
+            return Action.GIVE_UP
+        if op.packets > 1:
+            return Action.SPLIT
+        return Action.RETRY if attempt < self.retries else Action.GIVE_UP
+
+    def _unlock(self, op: Operation, error: XcpError, attempt: int,
+                waited_s: float) -> Action:
+        # GET_SEED mode 0 starts afresh (a new seed, any half-sent key forgotten); a key the
+        # slave rejected (ERR_ACCESS_LOCKED) ended the session: that is not ours to repeat.
+        # The failed exchange has resynchronized already.
+        if attempt >= self.retries or not op.connected:
+            return Action.GIVE_UP
+        if isinstance(error, XcpResponseError):
+            return Action.RETRY if self._lost_frame(op, error) else Action.GIVE_UP
+        return Action.RETRY if isinstance(error, XcpTimeoutError | XcpPacketError) \
+            else Action.GIVE_UP
+
+    def _verify_scope(self, op: Operation, error: XcpError, attempt: int,
+                      waited_s: float) -> Action:
+        # a truncated, padded BUILD_CHECKSUM answer reads as a mismatch: ask again
+        return Action.RETRY if isinstance(error, XcpVerifyError) and attempt < self.retries \
+            else Action.GIVE_UP
 
     def _upload(self, op: Operation, error: XcpError, attempt: int,
                 waited_s: float) -> Action:
@@ -330,6 +424,10 @@ _DECIDE = {
     Scope.EXCHANGE: RetryPolicy._exchange,
     Scope.SEQUENCE: RetryPolicy._sequence,
     Scope.UPLOAD_BLOCK: RetryPolicy._upload_block,
+    Scope.DOWNLOAD_BLOCK: RetryPolicy._download_block,
+    Scope.PROGRAM_BLOCK: RetryPolicy._program_block,
+    Scope.UNLOCK: RetryPolicy._unlock,
+    Scope.VERIFY: RetryPolicy._verify_scope,
     Scope.UPLOAD: RetryPolicy._upload,
     Scope.CAREFUL_BLOCK: RetryPolicy._careful_block,
     Scope.DOWNLOAD: RetryPolicy._download,
@@ -481,8 +579,24 @@ class MasterCore:
                 Step(Command.SET_MTA, (SET_MTA.request.pack(address=address + start),), 1),
                 Step(first, tuple(frames), 1, timeout),
             )
-            chunks.append(Chunk(address + start, len(part), steps))
+            chunks.append(Chunk(address + start, len(part), steps, part))
         return chunks
+
+    def split_write(self, chunk: Chunk) -> list[Chunk]:
+        """Split a DOWNLOAD or PROGRAM block into two smaller blocks (whole packets each), or
+        return ``[]`` when it is one packet already (or not a block). A block of n frames
+        survives a per-frame loss p only with (1 - p)^n."""
+        room = self.max_cto - 2
+        first = chunk.steps[-1].command
+        pairs = {Command.DOWNLOAD: Command.DOWNLOAD_NEXT, Command.PROGRAM: Command.PROGRAM_NEXT}
+        if first not in pairs or chunk.length <= room or len(chunk.data) != chunk.length:
+            return []
+        half = (-(-chunk.length // room) // 2) * room
+        timeout = chunk.steps[-1].timeout
+        return [*self._write_chunks(chunk.address, chunk.data[:half], first, pairs[first],
+                                    timeout),
+                *self._write_chunks(chunk.address + half, chunk.data[half:], first,
+                                    pairs[first], timeout)]
 
     def download_chunks(self, address: int, data: bytes) -> list[Chunk]:
         """Plan writing ``data`` at ``address`` (calibration memory).

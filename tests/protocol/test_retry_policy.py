@@ -58,7 +58,7 @@ def exchange(*commands: Command) -> Operation:
     ((Command.SET_CAL_PAGE,), True),
     ((Command.UPLOAD,), False),                      # GET_ID's upload: no MTA of its own
     ((Command.SET_MTA, Command.PROGRAM), False),      # flash is programmed once per erase
-    ((Command.SET_MTA, Command.PROGRAM_CLEAR), False),
+    ((Command.SET_MTA, Command.PROGRAM_CLEAR), True),  # erasing twice = erasing once
     ((Command.GET_SEED,), False),
     ((Command.UNLOCK,), False),
     ((Command.PROGRAM_START,), False),
@@ -110,9 +110,13 @@ def test_refusals_no_repeat_can_change_are_given_up_at_once():
     for code in (ErrorCode.ERR_ACCESS_DENIED, ErrorCode.ERR_WRITE_PROTECTED,
                  ErrorCode.ERR_CMD_UNKNOWN, ErrorCode.ERR_ACCESS_LOCKED):
         assert POLICY.decide(CHUNK, refused(code), 0) == Action.GIVE_UP
-    # out of range is only a cut SET_MTA when the exchange sent one
+    # out of range is only a cut address when the exchange sent one (SET_MTA, or the
+    # address a SHORT_UPLOAD carries), not after GET_CAL_PAGE
     short_upload = Operation(Command.SHORT_UPLOAD, Scope.EXCHANGE, idempotent=True)
-    assert POLICY.decide(short_upload, refused(ErrorCode.ERR_OUT_OF_RANGE), 0) == Action.GIVE_UP
+    assert POLICY.decide(short_upload, refused(ErrorCode.ERR_OUT_OF_RANGE), 0) == \
+        Action.RESYNC_RETRY
+    page = Operation(Command.GET_CAL_PAGE, Scope.EXCHANGE, idempotent=True)
+    assert POLICY.decide(page, refused(ErrorCode.ERR_OUT_OF_RANGE), 0) == Action.GIVE_UP
     # ERR_CMD_SYNCH is the right answer to SYNCH itself
     synch = Operation(Command.SYNCH, Scope.EXCHANGE, idempotent=True)
     assert POLICY.decide(synch, refused(ErrorCode.ERR_CMD_SYNCH), 0) == Action.GIVE_UP
@@ -127,6 +131,51 @@ def test_an_upload_block_that_still_fails_is_split_down_to_one_packet():
     assert POLICY.decide(block, refused(ErrorCode.ERR_ACCESS_DENIED), 0) == Action.GIVE_UP
     gone = Operation(Command.UPLOAD, Scope.UPLOAD_BLOCK, packets=36, connected=False)
     assert POLICY.decide(gone, TIMEOUT, 0) == Action.GIVE_UP
+
+
+def test_a_download_block_that_still_fails_is_split_like_an_upload_block():
+    block = Operation(Command.DOWNLOAD, Scope.DOWNLOAD_BLOCK, packets=26)
+    for error in (TIMEOUT, STALE, refused(ErrorCode.ERR_SEQUENCE)):
+        assert POLICY.decide(block, error, 0) == Action.SPLIT
+    one = Operation(Command.DOWNLOAD, Scope.DOWNLOAD_BLOCK, packets=1)
+    assert POLICY.decide(one, TIMEOUT, 0) == Action.GIVE_UP
+    assert POLICY.decide(block, refused(ErrorCode.ERR_WRITE_PROTECTED), 0) == Action.GIVE_UP
+
+
+def test_a_failed_program_block_is_checked_in_flash_before_anything_is_sent_again():
+    block = Operation(Command.PROGRAM, Scope.PROGRAM_BLOCK, packets=26)
+    for error in (TIMEOUT, STALE, refused(ErrorCode.ERR_SEQUENCE), MISMATCH):
+        assert POLICY.decide(block, error, 0) == Action.CHECK
+    for code in (ErrorCode.ERR_ACCESS_DENIED, ErrorCode.ERR_ACCESS_LOCKED):
+        assert POLICY.decide(block, refused(code), 0) == Action.GIVE_UP
+    gone = Operation(Command.PROGRAM, Scope.PROGRAM_BLOCK, packets=26, connected=False)
+    assert POLICY.decide(gone, TIMEOUT, 0) == Action.GIVE_UP
+    data, erased, other = 0x1111, 0xFFFF, 0x2222
+    one = Operation(Command.PROGRAM, Scope.PROGRAM_BLOCK, packets=1)
+    # the block is in flash: only its answer was lost
+    assert POLICY.program_block(block, data, data, erased, 0) == Action.DONE
+    # still erased: send it again, in halves, down to one packet with its own repeats
+    assert POLICY.program_block(block, erased, data, erased, 0) == Action.SPLIT
+    assert [POLICY.program_block(one, erased, data, erased, a) for a in range(3)] == \
+        [Action.RETRY, Action.RETRY, Action.GIVE_UP]
+    # anything else (torn, a stray write): only erasing again repairs it
+    assert POLICY.program_block(block, other, data, erased, 0) == Action.GIVE_UP
+
+
+def test_the_seed_and_key_exchange_is_repeated_from_a_new_seed():
+    unlock = Operation(Command.UNLOCK, Scope.UNLOCK)
+    for error in (TIMEOUT, STALE, refused(ErrorCode.ERR_SEQUENCE, Command.UNLOCK),
+                  refused(ErrorCode.ERR_CMD_SYNTAX, Command.UNLOCK)):
+        assert decisions(unlock, error, 3) == [Action.RETRY, Action.RETRY, Action.GIVE_UP]
+    # a rejected key ended the session; a locked-out resource stays locked for a while
+    for code in (ErrorCode.ERR_ACCESS_LOCKED, ErrorCode.ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE):
+        assert POLICY.decide(unlock, refused(code, Command.UNLOCK), 0) == Action.GIVE_UP
+
+
+def test_a_checksum_that_disagrees_is_asked_again_before_it_is_believed():
+    verify = Operation(Command.BUILD_CHECKSUM, Scope.VERIFY)
+    assert decisions(verify, MISMATCH, 3) == [Action.RETRY, Action.RETRY, Action.GIVE_UP]
+    assert POLICY.decide(verify, TIMEOUT, 0) == Action.GIVE_UP
 
 
 def test_a_failed_verified_upload_is_redone_carefully():
