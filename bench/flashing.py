@@ -48,7 +48,8 @@ from typing import Any
 from bench.errors import CheckFailed, LinkError, UsageError
 from bench.interlocks import board_format, dsp_format, run_interlocks
 from protocol import XcpError, image
-from protocol.constants import CalPageMode, ChecksumType, Resource
+from protocol.constants import CalPageMode, ChecksumType, Command, ErrorCode, Resource
+from protocol.errors import XcpLinkLostError, XcpResponseError
 from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
 
 log = logging.getLogger(__name__)
@@ -60,6 +61,8 @@ __all__ = [
     "FlashPlan",
     "FlashResult",
     "FlashStep",
+    "Resume",
+    "ResumePolicy",
     "SeekTest",
     "SeekVerdict",
     "flash",
@@ -104,11 +107,23 @@ SeekTest = Callable[[Any], SeekVerdict]
 
 
 class FlashError(LinkError):
-    """The board failed or refused a step of the procedure (exit 3); ``step`` names it."""
+    """The board failed or refused a step of the procedure (exit 3); ``step`` names it and
+    ``error`` is the link's error behind it (None for a board that answered, but not what the
+    step expected)."""
 
-    def __init__(self, step: str, message: str) -> None:
+    def __init__(self, step: str, message: str, error: BaseException | None = None) -> None:
         super().__init__(f"flash {step}: {message}")
         self.step = step
+        self.error = error
+
+
+class _HealthFailed(Exception):
+    """The health check failed after the reset: the flash turns into a revert to ``bank``."""
+
+    def __init__(self, verdict: SeekVerdict, bank: int | None) -> None:
+        super().__init__(verdict.message)
+        self.verdict = verdict
+        self.bank = bank
 
 
 @dataclass(frozen=True)
@@ -254,6 +269,9 @@ class FlashResult:
         The health check failed and the board went back to the old bank.
     seeks : list of SeekVerdict
         The RAM trial's and the health check's seek tests.
+    recoveries : list of str
+        Each fault this flash resumed after (``"<step>: <error>"``), in order: the board's
+        state was read again and the rest re-planned from it (:class:`ResumePolicy`).
     """
 
     bank: int
@@ -265,6 +283,7 @@ class FlashResult:
     resumed: str | None = None
     reverted: bool = False
     seeks: list[SeekVerdict] = field(default_factory=list)
+    recoveries: list[str] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The ``flash`` section of summary.json (docs/summary.md)."""
@@ -413,39 +432,72 @@ def _other(bank: int) -> int:
     return BANK_B if bank == BANK_A else BANK_A
 
 
-def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False) -> FlashPlan:
+def _next_sequence(found: BoardState, previous: FlashPlan | None) -> int:
+    """The boot record's next sequence number: one past the record's, and never below what
+    an earlier plan of the same call committed (a torn or erased record reads as none)."""
+    earlier = [s.sequence for s in (previous.steps if previous else ())
+               if s.action == "commit" and s.sequence is not None]
+    return max([(found.boot_sequence or 0) + 1, *earlier])
+
+
+def _revert_bank(previous: FlashPlan | None) -> int | None:
+    """The bank an earlier plan's health check would revert to."""
+    for s in previous.steps if previous else ():
+        if s.action == "health":
+            return s.bank
+    return None
+
+
+def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False,
+               trial_passed: bool = False, previous: FlashPlan | None = None) -> FlashPlan:
     """The steps that put the image with ``crc32`` on a board in state ``found``.
 
-    Always a RAM trial first (unless the board already boots and runs this very image), then
-    only the inactive bank is programmed and verified, the boot record (the commit marker)
-    written last, the board reset and re-verified, and the health check run with the old bank
-    to revert to. A bank that already holds the image (an interrupted attempt) is not
-    programmed again; a torn or CRC-failing bank is erased and programmed anew.
+    Always a RAM trial first (unless the board already boots and runs this very image, or the
+    trial passed already in this call), then only the inactive bank is programmed and
+    verified, the boot record (the commit marker) written last, the board reset and
+    re-verified, and the health check run with the old bank to revert to. A bank that already
+    holds the image (an interrupted attempt) is not programmed again; a torn or CRC-failing
+    bank is erased and programmed anew.
+
+    The same function resumes a flash after a fault: the executor reads the board's state
+    again and asks for the plan from there (``trial_passed``, ``previous``), so an attempt
+    cut anywhere continues from what the flash really holds, never from what the bench
+    believed it had done.
 
     Parameters
     ----------
     found : BoardState
-        :func:`read_state` before anything was done.
+        :func:`read_state` before anything was done (or after the fault).
     crc32 : int
         The image's CRC-32 (its own CRC field).
     ram_only : bool
         Stop after the RAM trial.
+    trial_passed : bool
+        The RAM trial and its seek test passed already in this call: not repeated.
+    previous : FlashPlan, optional
+        The plan a fault interrupted: its commit's sequence number is not reused, and its
+        health check keeps the bank it would have reverted to.
 
     Returns
     -------
     FlashPlan
     """
     active = found.active_bank
+    keep = _revert_bank(previous)
     if (not ram_only and active is not None and found.selected_bank == active
             and found.banks[active].crc32 == crc32 and found.running_crc == crc32):
+        back = keep if keep is not None and keep != active and found.banks[keep].valid \
+            else None
         return FlashPlan(
-            (FlashStep("note"), FlashStep("reverify", active, crc32=crc32), FlashStep("health")),
+            (FlashStep("note"), FlashStep("reverify", active, crc32=crc32),
+             FlashStep("health", back)),
             active, crc32,
             "already-flashed", f"bank {BANK_LETTER[active]} already holds and runs this image: "
             "nothing to program",
             f"bank {BANK_LETTER[active]} runs this image and is healthy (CRC 0x{crc32:08X})")
-    trial = (FlashStep("ram-trial", crc32=crc32), FlashStep("ram-seek"),
-             FlashStep("ram-check", crc32=crc32))
+    trial = () if trial_passed else (
+        FlashStep("ram-trial", crc32=crc32), FlashStep("ram-seek"),
+        FlashStep("ram-check", crc32=crc32))
     if ram_only:
         return FlashPlan(trial, 0, crc32, done="RAM trial passed; flash untouched (the trial "
                          "image runs until the next reset)")
@@ -454,7 +506,7 @@ def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False) -> Flas
         target, resumed = active, "booted-uncommitted"   # booted by fall-back, record missing
     elif found.banks[target].valid and found.banks[target].crc32 == crc32:
         resumed = "pending-reset" if found.selected_bank == target else "programmed"
-    old_bank = next((b for b in (active, BANK_A, BANK_B)
+    old_bank = next((b for b in (keep, active, BANK_A, BANK_B)
                      if b is not None and b != target and found.banks[b].valid), None)
     steps = [*trial, *([FlashStep("note", target)] if resumed else []),
              FlashStep("unlock")]                      # PROGRAM_RESET needs PGM unlocked too
@@ -462,38 +514,54 @@ def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False) -> Flas
         holds = resumed is not None
         steps += [FlashStep("program", target, crc32=crc32, erase=not holds,
                             may_erase=target != active),
-                  FlashStep("commit", target, sequence=(found.boot_sequence or 0) + 1)]
+                  FlashStep("commit", target, sequence=_next_sequence(found, previous))]
     steps += [FlashStep("reset"), FlashStep("reverify", target, crc32=crc32),
               FlashStep("health", old_bank)]
     nxt = "reset" if resumed == "pending-reset" else "commit" if resumed else "program"
-    note = (f"an interrupted attempt left bank {BANK_LETTER[target]} holding this image "
-            f"({resumed}): next step {nxt}") if resumed else ""
+    note = (f"{'the board' if previous else 'an interrupted attempt'} left bank "
+            f"{BANK_LETTER[target]} holding this image ({resumed}): next step {nxt}"
+            ) if resumed else ""
     return FlashPlan(tuple(steps), target, crc32, resumed, note,
                      f"bank {BANK_LETTER[target]} committed and healthy (CRC 0x{crc32:08X})")
 
 
-def plan_revert(final: BoardState, old_bank: int | None) -> FlashPlan | None:
+def _boot_steps(found: BoardState, bank: int, crc: int,
+                previous: FlashPlan | None) -> tuple[FlashStep, ...]:
+    """Make the board boot the valid ``bank``: commit it (unless the record selects it
+    already), reset (unless it booted it already), re-verify."""
+    steps: list[FlashStep] = []
+    if not (found.selected_bank == bank and found.boot_source == bank):
+        steps.append(FlashStep("unlock"))
+        if found.selected_bank != bank:
+            steps.append(FlashStep("commit", bank, sequence=_next_sequence(found, previous)))
+        steps.append(FlashStep("reset"))
+    return (*steps, FlashStep("reverify", bank, crc32=crc))
+
+
+def plan_revert(final: BoardState, old_bank: int | None,
+                previous: FlashPlan | None = None) -> FlashPlan | None:
     """After a failed health check: the steps back to ``old_bank`` (the boot record switched
     back, the board reset and re-verified), or None when there is no valid bank to go to.
 
     Parameters
     ----------
     final : BoardState
-        The state read after the reset into the new image.
+        The state read after the reset into the new image (or after a fault in the revert).
     old_bank : int or None
         The bank the flash plan would revert to (:class:`FlashStep` ``health``'s bank).
+    previous : FlashPlan, optional
+        The revert plan a fault interrupted (its sequence number is not reused).
     """
     if old_bank is None or not final.banks[old_bank].valid:
         return None
     crc = final.banks[old_bank].crc32 or 0
-    return FlashPlan((FlashStep("note"), FlashStep("unlock"),
-                      FlashStep("commit", old_bank, sequence=(final.boot_sequence or 0) + 1),
-                      FlashStep("reset"), FlashStep("reverify", old_bank, crc32=crc)),
+    return FlashPlan((FlashStep("note"), *_boot_steps(final, old_bank, crc, previous)),
                      old_bank, crc, "revert",
                      f"health check failed: switching back to bank {BANK_LETTER[old_bank]}")
 
 
-def plan_rollback(found: BoardState) -> FlashPlan:
+def plan_rollback(found: BoardState, target: int | None = None,
+                  previous: FlashPlan | None = None) -> FlashPlan:
     """The steps that undo the last change to the board's flash.
 
     With an interrupted attempt (torn bank, missing boot record, pending reset, fall-back) the
@@ -501,13 +569,28 @@ def plan_rollback(found: BoardState) -> FlashPlan:
     record rewritten to select the bank it booted. Otherwise the boot record is switched to the
     other bank, which must hold a valid image.
 
+    Parameters
+    ----------
+    found : BoardState
+        :func:`read_state` before anything was done (or after a fault).
+    target : int, optional
+        Resuming a rollback a fault interrupted: the bank it goes to (chosen from the state
+        found first, not from what the half-done rollback left).
+    previous : FlashPlan, optional
+        The interrupted rollback plan (its sequence number is not reused).
+
     Raises
     ------
     UsageError
         Nothing to roll back to (the other bank is not valid, or the board runs its factory
         controller with no valid bank).
     """
-    if found.interrupted and found.active_bank is not None:
+    if target is not None:
+        if not found.banks[target].valid:
+            raise UsageError(f"rollback: {found.banks[target].describe()}: nothing to roll "
+                             "back to")
+        why = f"resuming the rollback to bank {BANK_LETTER[target]}"
+    elif found.interrupted and found.active_bank is not None:
         target = found.active_bank
         why = (f"undoing the interrupted attempt ({', '.join(found.interrupted)}): keeping "
                f"bank {BANK_LETTER[target]}")
@@ -523,11 +606,130 @@ def plan_rollback(found: BoardState) -> FlashPlan:
     crc = found.banks[target].crc32 or 0
     torn = [FlashStep("erase", b) for b, st in found.banks.items()
             if b != target and not st.erased and not st.valid]
-    steps = (FlashStep("note", target), FlashStep("unlock"), *torn,
-             FlashStep("commit", target, sequence=(found.boot_sequence or 0) + 1),
-             FlashStep("reset"), FlashStep("reverify", target, crc32=crc))
+    boot = list(_boot_steps(found, target, crc, previous))
+    if torn:
+        if boot[0].action != "unlock":
+            boot.insert(0, FlashStep("unlock"))
+        boot[1:1] = torn
+    steps = (FlashStep("note", target), *boot)
     return FlashPlan(steps, target, crc, "rollback", why,
                      f"board boots bank {BANK_LETTER[target]} (CRC 0x{crc:08X})")
+
+
+# ------------------------------------------------------------------------------------------
+# the resume policy: what a fault in a step leads to (pure, no I/O)
+
+
+@dataclass(frozen=True)
+class Resume:
+    """The :class:`ResumePolicy`'s decision about a fault.
+
+    Attributes
+    ----------
+    resume : bool
+        Resume (connect again, read the board's state, re-plan from it) or give up (raise).
+    wait_s : float
+        Wait this long first, s (a board that locks its seed out after a rejected key).
+    why : str
+        One line for the event log.
+    key_rejected : bool
+        The fault was the board rejecting the key (counted against
+        :attr:`ResumePolicy.key_rejections`).
+    """
+
+    resume: bool
+    wait_s: float = 0.0
+    why: str = ""
+    key_rejected: bool = False
+
+
+#: refusals no resume can change: the plan asked for something the board will never do
+_PERMANENT = frozenset({
+    ErrorCode.ERR_ACCESS_DENIED, ErrorCode.ERR_WRITE_PROTECTED, ErrorCode.ERR_CMD_UNKNOWN,
+    ErrorCode.ERR_PAGE_NOT_VALID, ErrorCode.ERR_SEGMENT_NOT_VALID,
+    ErrorCode.ERR_MODE_NOT_VALID})
+
+
+@dataclass(frozen=True)
+class ResumePolicy:
+    """What the flash procedure does after a fault in one of its steps (pure: no I/O, no
+    clock). Every resume is the same action: connect again, read the board's state
+    (:func:`read_state`) and carry out the plan the planners make of it, so the procedure
+    continues from what the flash really holds.
+
+    =====================================  =================================================
+    fault                                  decision
+    =====================================  =================================================
+    ``resumes`` resumes made already       give up
+    the link is lost (SYNCH unanswered)    give up: the board is gone (a power cut, a cable);
+                                           a second flash resumes from what it left
+    a refusal no resume changes (access    give up
+    denied: the active bank; write
+    protected; unknown command; bad page,
+    segment or mode)
+    the key rejected (ERR_ACCESS_LOCKED    resume after ``lockout_wait_s``, at most
+    answering UNLOCK: a damaged key)       ``key_rejections`` times, then give up
+    seeds refused for a while              resume after ``lockout_wait_s``
+    (ERR_RESOURCE_TEMPORARY_NOT_
+    ACCESSIBLE)
+    anything else: a timeout, a damaged    resume
+    or out-of-sequence answer, a
+    checksum mismatch, the board not
+    booting or running what the step
+    expected, a failed reconnect
+    =====================================  =================================================
+
+    Parameters
+    ----------
+    resumes : int
+        Resumes per call (of :func:`flash` or :func:`rollback`).
+    key_rejections : int
+        Rejected keys resumed after (a second rejection means a wrong key function).
+    lockout_wait_s : float
+        Wait before resuming after a rejected key or refused seeds, s (the emulated board
+        locks seeds out for 0.5 s after the first wrong key).
+    """
+
+    resumes: int = 8
+    key_rejections: int = 1
+    lockout_wait_s: float = 0.6
+
+    def decide(self, step: str, error: BaseException | None, resumes: int,
+               key_rejections: int = 0) -> Resume:
+        """Whether to resume after ``error`` in ``step``.
+
+        Parameters
+        ----------
+        step : str
+            The step that failed (``state``, ``ram-trial``, ..., ``reconnect``).
+        error : BaseException or None
+            The link's error behind it (:attr:`FlashError.error`); None when the board
+            answered but not as the step expected.
+        resumes : int
+            Resumes made so far in this call.
+        key_rejections : int
+            Rejected keys resumed after so far.
+
+        Returns
+        -------
+        Resume
+        """
+        if resumes >= self.resumes:
+            return Resume(False, why=f"{resumes} resumes made already")
+        if isinstance(error, XcpLinkLostError):
+            return Resume(False, why="the board stopped answering")
+        if isinstance(error, XcpResponseError):
+            if error.code in _PERMANENT:
+                return Resume(False, why="the board refuses it")
+            if error.code == ErrorCode.ERR_ACCESS_LOCKED and error.command == Command.UNLOCK:
+                if key_rejections >= self.key_rejections:
+                    return Resume(False, why="the board rejected the key again (wrong key "
+                                             "function?)")
+                return Resume(True, self.lockout_wait_s, "the board rejected a (damaged?) "
+                              "key", key_rejected=True)
+            if error.code == ErrorCode.ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE:
+                return Resume(True, self.lockout_wait_s, "the board refuses seeds for now")
+        return Resume(True, why=f"resuming after a fault in {step}")
 
 
 # ------------------------------------------------------------------------------------------
@@ -555,7 +757,7 @@ class _Run:
             yield
         except XcpError as exc:
             self.event("error", f"{name} failed: {exc}", step=name)
-            raise FlashError(name, str(exc)) from exc
+            raise FlashError(name, str(exc), exc) from exc
         self.steps.append(name)
 
     def reconnect(self, attempts: int = 50, pause_s: float = 0.05) -> None:
@@ -571,7 +773,7 @@ class _Run:
             except XcpError as exc:
                 last = exc
                 time.sleep(pause_s)
-        raise FlashError("reset", f"the board did not come back after the reset: {last}")
+        raise FlashError("reconnect", f"the board does not answer CONNECT: {last}", last)
 
     # -- PGM building blocks --------------------------------------------------------------
     def start_programming(self) -> None:
@@ -630,15 +832,21 @@ def _seek(run: _Run, seek_test: SeekTest, step: str) -> SeekVerdict:
 
 
 class _Executor:
-    """Carries a :class:`FlashPlan` out over the master; the decisions are the plan's."""
+    """Carries a :class:`FlashPlan` out over the master; the decisions are the plan's and the
+    :class:`ResumePolicy`'s."""
 
     def __init__(self, run: _Run, result: FlashResult, ident: Mapping[str, Any],
-                 data: bytes = b"", seek_test: SeekTest | None = None) -> None:
+                 data: bytes = b"", seek_test: SeekTest | None = None,
+                 policy: ResumePolicy | None = None) -> None:
         self.run = run
         self.result = result
         self.ident = ident
         self.data = data
         self.seek_test = seek_test
+        self.policy = policy or ResumePolicy()
+        self.trial_passed = False
+        self.resumes = 0
+        self.key_rejections = 0
         self._plan = FlashPlan((), 0, 0)       # the plan being carried out
 
     def execute(self, plan: FlashPlan) -> None:
@@ -649,6 +857,46 @@ class _Executor:
         self._plan = outer
         if plan.resumed != "revert":
             self.run.event("done", plan.done, bank=plan.bank, crc32=plan.crc32)
+
+    def carry_out(self, plan: FlashPlan,
+                  replan: Callable[[BoardState, FlashPlan], FlashPlan]) -> None:
+        """Execute ``plan``; after a fault, resume as the policy says: connect again, read the
+        board's state and execute ``replan(state, interrupted plan)``, until a plan completes
+        or the policy gives up (the fault's error is raised then)."""
+        resume = False
+        while True:
+            try:
+                if resume:
+                    plan = replan(self.resume_state(), plan)
+                self.execute(plan)
+                return
+            except LinkError as exc:               # FlashError, or a failed reconnect
+                self.recover(exc)
+                resume = True
+
+    def recover(self, exc: LinkError) -> None:
+        """Ask the policy about ``exc``: raise it (give up) or get ready to resume."""
+        step = getattr(exc, "step", "reconnect")
+        cause = getattr(exc, "error", exc)
+        decision = self.policy.decide(step, cause, self.resumes, self.key_rejections)
+        if not decision.resume:
+            self.run.event("give-up", f"{exc} ({decision.why})", step=step)
+            raise exc
+        self.resumes += 1
+        self.key_rejections += decision.key_rejected
+        self.result.recoveries.append(str(exc))
+        self.run.event("retry", f"{exc}: {decision.why} ({self.resumes} of "
+                                f"{self.policy.resumes})", step=step, attempt=self.resumes)
+        if decision.wait_s > 0:
+            time.sleep(decision.wait_s)
+
+    def resume_state(self) -> BoardState:
+        """Connect again and read what the board holds now."""
+        self.run.reconnect()
+        with self.run.step("state"):
+            state = read_state(self.run.master, self.ident)
+        self.run.event("state", state.describe(), state=state.as_dict())
+        return state
 
     def _note(self, step: FlashStep) -> None:
         plan = self._plan
@@ -686,6 +934,7 @@ class _Executor:
         if loaded_crc != step.crc32 or source != 0:
             raise FlashError("ram-check", f"the board ran CRC 0x{loaded_crc:08X} from "
                              f"{_SOURCE_NAME.get(source, source)}, not the trial image")
+        self.trial_passed = True
         if self._plan.bank == 0:                   # a RAM-only trial ends verified here
             self.result.verified = True
 
@@ -694,7 +943,9 @@ class _Executor:
 
     def _program(self, step: FlashStep) -> None:
         assert step.bank is not None
-        _program_and_verify(self.run, step.bank, self.data, step.erase, step.may_erase)
+        if step.erase:
+            _program_bank(self.run, step.bank, self.data)
+        _verify_bank(self.run, step.bank, self.data)
 
     def _erase(self, step: FlashStep) -> None:
         assert step.bank is not None
@@ -723,35 +974,48 @@ class _Executor:
             return
         if self.result.resumed == "already-flashed":
             raise CheckFailed(f"health check failed on the flashed image: {verdict.message}")
-        new_bank = self.result.bank
-        back = plan_revert(self.result.final, step.bank)
-        if back is None:
-            raise CheckFailed(f"health check failed ({verdict.message}) and there is no "
-                              f"earlier bank to revert to: the board runs the new image from "
-                              f"bank {BANK_LETTER[new_bank]}")
-        self.execute(back)
-        self.result.reverted = True
-        raise CheckFailed(f"health check failed after the reset ({verdict.message}); reverted "
-                          f"to bank {BANK_LETTER[back.bank]} (CRC 0x{back.crc32:08X})")
+        raise _HealthFailed(verdict, step.bank)
 
 
-def _begin(master: Any, on_event: EventHook | None,
-           reconnect: Callable[[], None] | None) -> tuple[_Run, dict[str, Any], BoardState]:
+def _begin(master: Any, on_event: EventHook | None, reconnect: Callable[[], None] | None,
+           policy: ResumePolicy) -> tuple[_Run, dict[str, Any], BoardState, int]:
+    """Read the board's identification and state (resuming after faults as ``policy``
+    says); returns the run, the identification, the state and the resumes it took."""
     run = _Run(master, on_event, reconnect)
-    with run.step("state"):
-        ident = read_identification(master)
-        found = read_state(master, ident)
+    resumes = 0
+    while True:
+        try:
+            if resumes:
+                run.reconnect()
+            with run.step("state"):
+                ident = read_identification(master)
+                found = read_state(master, ident)
+            break
+        except LinkError as exc:
+            decision = policy.decide(getattr(exc, "step", "reconnect"),
+                                     getattr(exc, "error", exc), resumes)
+            if not decision.resume:
+                raise
+            resumes += 1
+            run.event("retry", f"{exc}: {decision.why}", step="state", attempt=resumes)
     run.event("state", found.describe(), state=found.as_dict())
-    return run, ident, found
+    return run, ident, found, resumes
 
 
 def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = False,
           plant: Any = None, seek: Any = None, on_event: EventHook | None = None,
-          reconnect: Callable[[], None] | None = None) -> FlashResult:
+          reconnect: Callable[[], None] | None = None,
+          policy: ResumePolicy | None = None) -> FlashResult:
     """Trial ``data`` on the RAM page and, if the seek test passes, commit it to flash.
 
     Reads the board's state, checks the image (interlocks), plans the steps
-    (:func:`plan_flash`) and carries them out.
+    (:func:`plan_flash`) and carries them out. After a link fault in any step the procedure
+    resumes as ``policy`` says: it connects again, reads the board's state and carries out
+    the plan :func:`plan_flash` makes of it (without repeating a RAM trial that passed), so a
+    lost GET_SEED, a broken PROGRAM block or a commit cut short continue from what the flash
+    really holds. Every guarantee holds through a resume: only the inactive bank is
+    erased, the boot record is written last, and a power cut anywhere leaves a bootable
+    board.
 
     Parameters
     ----------
@@ -773,6 +1037,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         ``on_event(kind, message, data)`` for every step.
     reconnect : callable, optional
         Connect again after the reset (default: ``master.connect()``, retried for ~2.5 s).
+    policy : ResumePolicy, optional
+        When to resume after a fault (default: :class:`ResumePolicy` ()).
 
     Returns
     -------
@@ -786,10 +1052,12 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         The RAM trial's seek test failed (flash untouched), or the health check failed (the
         board was reverted to the old bank).
     FlashError
-        The board failed or refused a step (exit 3); the message names the step.
+        The board failed or refused a step and the policy gave up (exit 3); the message names
+        the step.
     """
     data = bytes(data)
-    run, ident, found = _begin(master, on_event, reconnect)
+    policy = policy or ResumePolicy()
+    run, ident, found, resumes = _begin(master, on_event, reconnect, policy)
     fmt = board_format(ident)
     checks = ("image", "stability", "current") if plant is not None else ("image",)
     _, report = run_interlocks(data, fmt, plant, seek, checks)
@@ -801,37 +1069,39 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
     plan = plan_flash(found, crc, ram_only=ram_only)
     result = FlashResult(bank=0, crc32=crc, verified=False, found=found, steps=run.steps,
                          resumed=plan.resumed)
-    _Executor(run, result, ident, data, seek_test).execute(plan)
+    ex = _Executor(run, result, ident, data, seek_test, policy)
+    ex.resumes = resumes
+    try:
+        ex.carry_out(plan, lambda state, prev: plan_flash(
+            state, crc, ram_only=ram_only, trial_passed=ex.trial_passed, previous=prev))
+    except _HealthFailed as failed:
+        _revert(ex, failed)
     return result
 
 
-#: times the inactive bank is erased and programmed again after a link fault (it is the
-#: inactive one: erasing it again never touches what the board boots)
-PROGRAM_ATTEMPTS = 3
+def _revert(ex: _Executor, failed: _HealthFailed) -> None:
+    """After a failed health check: back to the old bank (resuming after faults), then raise
+    CheckFailed saying so."""
+    message = failed.verdict.message
+    result = ex.result
+    assert result.final is not None
+    back = plan_revert(result.final, failed.bank)
+    if back is None:
+        raise CheckFailed(f"health check failed ({message}) and there is no earlier bank to "
+                          f"revert to: the board runs the new image from bank "
+                          f"{BANK_LETTER[result.bank]}")
 
+    def replan(state: BoardState, prev: FlashPlan) -> FlashPlan:
+        again = plan_revert(state, failed.bank, prev)
+        if again is None:
+            raise CheckFailed(f"health check failed ({message}); bank "
+                              f"{BANK_LETTER[prev.bank]} is no longer valid to revert to")
+        return again
 
-def _program_and_verify(run: _Run, bank: int, data: bytes, erase: bool,
-                        may_erase: bool = True) -> None:
-    """Program (if ``erase``) and verify the inactive ``bank``; after a failed programming or
-    verification, unlock again and erase and program it anew, up to ``PROGRAM_ATTEMPTS``
-    times (never when ``may_erase`` is False: the bank the board booted is only verified).
-    PROGRAM is not idempotent (a lost frame leaves the sequence broken), but the whole
-    erase-program-verify of the inactive bank is."""
-    for attempt in range(1, PROGRAM_ATTEMPTS + 1):
-        try:
-            if erase:
-                _program_bank(run, bank, data)
-            _verify_bank(run, bank, data)
-            return
-        except FlashError as exc:
-            if (attempt == PROGRAM_ATTEMPTS or exc.step not in ("program", "verify")
-                    or not may_erase):
-                raise
-            run.event("retry", f"{exc}; erasing and programming bank {BANK_LETTER[bank]} "
-                               f"again ({attempt + 1} of {PROGRAM_ATTEMPTS})",
-                      bank=bank, attempt=attempt + 1)
-            erase = True
-            run.start_programming()
+    ex.carry_out(back, replan)
+    result.reverted = True
+    raise CheckFailed(f"health check failed after the reset ({message}); reverted to bank "
+                      f"{BANK_LETTER[back.bank]} (CRC 0x{back.crc32:08X})")
 
 
 def _program_bank(run: _Run, bank: int, data: bytes) -> None:
@@ -860,8 +1130,10 @@ def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
 
 
 def rollback(master: Any, *, on_event: EventHook | None = None,
-             reconnect: Callable[[], None] | None = None) -> FlashResult:
-    """Undo the last change to the board's flash (:func:`plan_rollback` says how).
+             reconnect: Callable[[], None] | None = None,
+             policy: ResumePolicy | None = None) -> FlashResult:
+    """Undo the last change to the board's flash (:func:`plan_rollback` says how), resuming
+    after link faults as ``policy`` says (towards the bank chosen from the first state).
 
     Raises
     ------
@@ -869,11 +1141,14 @@ def rollback(master: Any, *, on_event: EventHook | None = None,
         Nothing to roll back to (the other bank is not valid, or the board runs its factory
         controller with no valid bank).
     FlashError
-        The board failed or refused a step.
+        The board failed or refused a step and the policy gave up.
     """
-    run, ident, found = _begin(master, on_event, reconnect)
+    policy = policy or ResumePolicy()
+    run, ident, found, resumes = _begin(master, on_event, reconnect, policy)
     plan = plan_rollback(found)
     result = FlashResult(bank=plan.bank, crc32=plan.crc32, verified=False, found=found,
                          steps=run.steps, resumed=plan.resumed)
-    _Executor(run, result, ident).execute(plan)
+    ex = _Executor(run, result, ident, policy=policy)
+    ex.resumes = resumes
+    ex.carry_out(plan, lambda state, prev: plan_rollback(state, prev.bank, prev))
     return result
