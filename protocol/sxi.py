@@ -379,11 +379,20 @@ class SerialTransport:
         frame = self.framer.encode(packet)
         if self.wire is not None and self.pacer is not None:
             self.pacer.spend(self.wire.serial_time(len(frame)))
-        self.port.write(frame)
+        try:
+            self.port.write(frame)
+        except OSError as exc:   # pyserial's SerialException too: the line went away
+            raise XcpTransportError(f"serial port {self._name()}: {exc}") from exc
+
+    def _name(self) -> str:
+        return str(getattr(self.port, "name", None) or getattr(self.port, "port", "?"))
 
     def _read_some(self) -> None:
-        waiting = getattr(self.port, "in_waiting", 0) or 1
-        data = self.port.read(waiting)
+        try:
+            waiting = getattr(self.port, "in_waiting", 0) or 1
+            data = self.port.read(waiting)
+        except OSError as exc:   # a device unplugged, a pty whose board process died
+            raise XcpTransportError(f"serial port {self._name()}: {exc}") from exc
         self._packets.extend(self.deframer.feed(data, time.monotonic()))
 
     def receive(self, timeout: float) -> bytes | None:
@@ -399,11 +408,14 @@ class SerialTransport:
         """Discard received packets and bytes; return how many packets were dropped."""
         count = len(self._packets)
         self._packets.clear()
-        while getattr(self.port, "in_waiting", 0):
-            self._packets.extend(self.deframer.feed(self.port.read(self.port.in_waiting),
-                                                    time.monotonic()))
-            count += len(self._packets)
-            self._packets.clear()
+        try:
+            while getattr(self.port, "in_waiting", 0):
+                self._packets.extend(self.deframer.feed(self.port.read(self.port.in_waiting),
+                                                        time.monotonic()))
+                count += len(self._packets)
+                self._packets.clear()
+        except OSError as exc:
+            raise XcpTransportError(f"serial port {self._name()}: {exc}") from exc
         return count
 
     def close(self) -> None:
