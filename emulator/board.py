@@ -12,12 +12,14 @@ run in-process on python-can's virtual bus, and what the bench starts as its emb
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 
 from emulator.firmware import Firmware
 from emulator.scenario import Scenario
 from protocol.a2l import LinkDescription, write_a2l
 from protocol.can_transport import CanIds, CanTransport
+from protocol.constants import Command
 from protocol.memory_map import BOARD_MAP
 from protocol.slave_core import SlaveConfig, XcpSlave
 from protocol.sxi import SerialTransport, SxiFraming
@@ -85,6 +87,30 @@ class Board:
         self.stop()
 
 
+class StreamingSlave(XcpSlave):
+    """The board's XCP slave: the bytes of a PROGRAM block are programmed as its packets
+    arrive (:meth:`emulator.firmware.Firmware.stream_program`), not only when the block is
+    complete, as a flash driver programs what it has received. A cut in the middle of a block
+    (the power, or SIGKILL of ``fineseek emulate --flash-file``) leaves those bytes written:
+    the block is torn, as the power-cut model of tests/reliability keeps it."""
+
+    def __init__(self, firmware: Firmware, config: SlaveConfig) -> None:
+        super().__init__(firmware, config)
+        self.firmware = firmware
+
+    def handle(self, packet: bytes) -> list[bytes]:
+        responses = super().handle(packet)
+        block = self._block  # the core's open master block (written to us only when done)
+        if block is not None and block.next_command == Command.PROGRAM_NEXT and block.data:
+            try:
+                self.firmware.stream_program(block.address, bytes(block.data))
+            except Exception as exc:  # noqa: BLE001 - refused now, refused again at the end
+                log.debug("streaming the PROGRAM block failed: %s", exc)
+        else:
+            self.firmware.end_stream()
+        return responses
+
+
 def slave_config(kind: str) -> SlaveConfig:
     """The board's XCP communication properties on transport ``kind``."""
     cto = MAX_CTO[kind]
@@ -110,15 +136,17 @@ def link_description(link: BoardLink, ids: CanIds | None = None) -> LinkDescript
 
 
 def _firmware(scenario: Scenario | None, realtime: bool, link: BoardLink,
-              ids: CanIds | None = None) -> Firmware:
+              ids: CanIds | None = None, flash_file: str | os.PathLike | None = None
+              ) -> Firmware:
     text = write_a2l(BOARD_MAP, link_description(link, ids))
-    return Firmware(scenario, realtime=realtime, a2l_text=text)
+    return Firmware(scenario, realtime=realtime, a2l_text=text, flash_file=flash_file)
 
 
 def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
                     ids: CanIds | None = None, realtime: bool = False,
                     bitrate: float = 1_000_000.0, data_bitrate: float | None = None,
-                    pad_byte: int = 0x55, endpoint: str | None = None) -> Board:
+                    pad_byte: int = 0x55, endpoint: str | None = None,
+                    flash_file: str | os.PathLike | None = None) -> Board:
     """Serve a new emulated board on a python-can ``bus`` (any interface) in a thread.
 
     Parameters
@@ -139,17 +167,24 @@ def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
         Pad byte of classic CAN frames.
     endpoint : str, optional
         Description of where the board is, for logs and ``fineseek emulate``.
+    flash_file : str or Path, optional
+        Keep the flash banks and boot record in this file (``Firmware(flash_file=...)``).
 
     Returns
     -------
     Board
         Already serving.
+
+    Raises
+    ------
+    EmulatorError
+        The flash file cannot be used (another board holds it, another memory map made it).
     """
     kind = "canfd" if fd else "can"
     link = BoardLink(kind, endpoint or f"can:{getattr(bus, 'channel_info', bus)}", bitrate,
                      data_bitrate if fd else None)
-    firmware = _firmware(scenario, realtime, link, ids)
-    slave = XcpSlave(firmware, slave_config(kind))
+    firmware = _firmware(scenario, realtime, link, ids, flash_file)
+    slave = StreamingSlave(firmware, slave_config(kind))
     wire = (WireTimeModel(kind=kind, bitrate=bitrate, data_bitrate=data_bitrate if fd else None,
                           extended_id=bool(ids and ids.extended)) if realtime else None)
     transport = CanTransport(bus, ids, role="slave", fd=fd, pad_byte=pad_byte, wire=wire)
@@ -160,7 +195,8 @@ def serve_can_board(bus, *, scenario: Scenario | None = None, fd: bool = False,
 
 def serve_serial_board(port, *, scenario: Scenario | None = None,
                        framing: SxiFraming | None = None, baudrate: int = 921_600,
-                       realtime: bool = False, endpoint: str | None = None) -> Board:
+                       realtime: bool = False, endpoint: str | None = None,
+                       flash_file: str | os.PathLike | None = None) -> Board:
     """Serve a new emulated board on a serial port (pyserial object or URL) in a thread.
 
     Parameters
@@ -177,6 +213,8 @@ def serve_serial_board(port, *, scenario: Scenario | None = None,
         Spend wire time and pace physics to wall time.
     endpoint : str, optional
         Description of where the board is.
+    flash_file : str or Path, optional
+        Keep the flash banks and boot record in this file (``Firmware(flash_file=...)``).
 
     Returns
     -------
@@ -185,10 +223,14 @@ def serve_serial_board(port, *, scenario: Scenario | None = None,
     """
     link = BoardLink("sxi", endpoint or f"serial:{port if isinstance(port, str) else port.name}",
                      baudrate)
-    firmware = _firmware(scenario, realtime, link)
-    slave = XcpSlave(firmware, slave_config("sxi"))
+    firmware = _firmware(scenario, realtime, link, flash_file=flash_file)
+    slave = StreamingSlave(firmware, slave_config("sxi"))
     wire = WireTimeModel(kind="sxi", bitrate=baudrate) if realtime else None
-    transport = SerialTransport(port, framing, baudrate=baudrate, wire=wire)
+    try:
+        transport = SerialTransport(port, framing, baudrate=baudrate, wire=wire)
+    except BaseException:
+        firmware.close()                     # the flash file is free for the next board
+        raise
     server = SlaveServer(transport, slave, name="board-sxi").start()
     log.info("emulated board serving XCP on SxI (%s)", link.endpoint)
     return Board(firmware, server, link)

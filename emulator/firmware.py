@@ -17,7 +17,10 @@ What it models (docs/board.md has the user's view):
   IMAGE_INVALID), the loop never runs a torn or corrupt image;
 * flash banks A and B and the boot record (the commit marker), written only with the PGM
   commands after seed/key; sector erase, programming only of erased bytes, the banks in use
-  cannot be erased;
+  cannot be erased; optionally kept in a file (``flash_file``,
+  :class:`emulator.firmware_flash.FlashFile`) so that they outlive the process; the bytes of
+  a PROGRAM block may be programmed as its packets arrive (:meth:`Firmware.stream_program`),
+  so a cut in the middle of a block leaves it torn;
 * boot: the bank the boot record selects if it holds a valid image, else the other valid
   bank, else the factory controller; PROGRAM_RESET reboots (the disk keeps turning).
 """
@@ -26,6 +29,7 @@ from __future__ import annotations
 
 import hmac
 import logging
+import os
 import secrets
 import threading
 import time
@@ -38,6 +42,7 @@ from emulator.drive import Drive
 from emulator.errors import EmulatorError
 from emulator.factory import factory_controller
 from emulator.firmware_capture import pack_buffer, warmup_ticks
+from emulator.firmware_flash import FlashFile
 from emulator.scenario import Scenario
 from protocol import image
 from protocol.constants import CalPageMode, Command, ErrorCode, IdType, Resource
@@ -112,13 +117,24 @@ class Firmware(SlaveBackend):
         (HMAC-SHA256 with the lab secret, 8 bytes), which the Master also uses by default.
     a2l_text : str, optional
         What GET_ID type 4 (ASAM-MC2 upload) returns; default: nothing (the type is refused).
+    flash_file : str or Path, optional
+        Keep the flash banks and the boot record in this file (created erased if missing):
+        the board boots what it holds, and every erase and program reaches it at once.
+        Default: flash in memory, erased at every start.
+
+    Raises
+    ------
+    EmulatorError
+        The scenario does not fit the board, or the flash file cannot be used
+        (:class:`~emulator.firmware_flash.FlashFileError`).
     """
 
     def __init__(self, scenario: Scenario | None = None, *, realtime: bool = False,
                  clock: Callable[[], float] = time.monotonic,
                  key_policy: KeyPolicy | None = None,
                  key_function: Callable[[int, bytes], bytes] = default_key_function,
-                 a2l_text: str | None = None) -> None:
+                 a2l_text: str | None = None, flash_file: str | os.PathLike | None = None
+                 ) -> None:
         self.scenario = scenario or Scenario.default()
         self.map: MemoryMap = BOARD_MAP
         self.realtime = realtime
@@ -133,10 +149,17 @@ class Firmware(SlaveBackend):
             raise EmulatorError(f"loop rate {sc.dsp.loop_rate_hz} Hz is not a whole number")
         self.loop_rate_hz = int(sc.dsp.loop_rate_hz)
         self._lock = threading.RLock()
-        self._memory = {s.name: bytearray(s.size) for s in self.map.segments}
-        for s in self.map.segments:
-            if s.kind == "FLASH":
+        self._memory: dict[str, bytearray | memoryview] = {
+            s.name: bytearray(s.size) for s in self.map.segments}
+        flash = [s for s in self.map.segments if s.kind == "FLASH"]
+        self._flash = (FlashFile(flash_file, flash, self.map.version)
+                       if flash_file is not None else None)
+        for s in flash:
+            if self._flash is not None:
+                self._memory[s.name] = self._flash.view(s.name)
+            else:
                 self._memory[s.name][:] = b"\xff" * s.size
+        self._pending: tuple[int, int] | None = None   # a PROGRAM block streamed so far
         self._factory_image = image.pack(factory_controller(self.fmt, sc), self.loop_rate_hz)
         self._seeds: dict[int, bytes] = {}
         self._failures: dict[int, int] = {}
@@ -507,10 +530,24 @@ class Firmware(SlaveBackend):
         return not self.busy_capturing
 
     def close(self) -> None:
-        """Abort a running capture and wait for the worker."""
+        """Abort a running capture and wait for the worker; release the flash file (its
+        contents stay readable here as a copy)."""
         self._abort.set()
         if self._worker is not None:
             self._worker.join()
+        with self._lock:
+            if self._flash is not None:
+                self._memory.update(self._flash.close())
+                self._flash = None
+
+    @property
+    def flash_file(self) -> str | None:
+        """Where the flash is kept (None: in memory only)."""
+        return str(self._flash.path) if self._flash is not None else None
+
+    def _flash_written(self) -> None:
+        if self._flash is not None:
+            self._flash.flush()
 
     # ------------------------------------------------------------------------------------
     # SlaveBackend: seed and key
@@ -627,22 +664,51 @@ class Firmware(SlaveBackend):
             if seg.name in self._protected_banks():
                 raise _slave_error(f"{seg.name} is the bank in use: it is never erased",
                                    ErrorCode.ERR_ACCESS_DENIED)
+            self._pending = None
             self._memory[seg.name][off:off + length] = b"\xff" * length
+            self._flash_written()
         log.info("erased %s (0x%08X, %d bytes)", seg.name, address, length)
 
-    def program(self, address: int, data: bytes) -> None:
+    def _program_bytes(self, address: int, data: bytes, skip: int) -> None:
+        """Program ``data`` at ``address``; its first ``skip`` bytes are in flash already
+        (streamed as the block arrived) and must hold exactly those bytes."""
         seg = self._flash_segment(address, len(data))
         off = address - seg.address
+        if seg.name in self._protected_banks():
+            raise _slave_error(f"{seg.name} is the bank in use: it is never reprogrammed",
+                               ErrorCode.ERR_ACCESS_DENIED)
+        mem = self._memory[seg.name]
+        if bytes(mem[off:off + skip]) != data[:skip]:
+            raise _slave_error(f"{seg.name} 0x{address:08X}+{skip} does not hold the block's "
+                               "first packets", ErrorCode.ERR_SEQUENCE)
+        rest = slice(off + skip, off + len(data))
+        if any(b != 0xFF for b in mem[rest]):
+            raise _slave_error(f"{seg.name} 0x{address + skip:08X}+{len(data) - skip} is not "
+                               "erased", ErrorCode.ERR_SEQUENCE)
+        mem[rest] = data[skip:]
+        self._flash_written()
+
+    def program(self, address: int, data: bytes) -> None:
         with self._lock:
-            if seg.name in self._protected_banks():
-                raise _slave_error(f"{seg.name} is the bank in use: it is never reprogrammed",
-                                   ErrorCode.ERR_ACCESS_DENIED)
-            mem = self._memory[seg.name]
-            if any(b != 0xFF for b in mem[off:off + len(data)]):
-                raise _slave_error(f"{seg.name} 0x{address:08X}+{len(data)} is not erased",
-                                   ErrorCode.ERR_SEQUENCE)
-            mem[off:off + len(data)] = data
-        log.debug("programmed %s 0x%08X+%d", seg.name, address, len(data))
+            pending, self._pending = self._pending, None
+            skip = pending[1] if pending is not None and pending[0] == address else 0
+            self._program_bytes(address, bytes(data), min(skip, len(data)))
+        log.debug("programmed 0x%08X+%d", address, len(data))
+
+    def stream_program(self, address: int, received: bytes) -> None:
+        """Program the bytes of an open PROGRAM block received so far (``received``, from
+        ``address``), as a flash driver does as the packets arrive: a cut before the block
+        ends leaves them written. The block's :meth:`program` call then writes the rest."""
+        with self._lock:
+            pending = self._pending
+            done = pending[1] if pending is not None and pending[0] == address else 0
+            self._pending = None
+            self._program_bytes(address, bytes(received), min(done, len(received)))
+            self._pending = (address, len(received))
+
+    def end_stream(self) -> None:
+        """The streamed block ended (completed or aborted): what it wrote stays."""
+        self._pending = None
 
     def program_reset(self) -> None:
         log.info("PROGRAM_RESET: rebooting")
