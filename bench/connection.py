@@ -19,10 +19,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from bench.errors import LinkError, UsageError
@@ -71,6 +73,40 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, scenario: bool = True
     g.add_argument("--fast", action="store_true",
                    help="embedded board only: no wire time and physics as fast as it runs "
                         "(default: realistic wire and physics timing)")
+    g.add_argument("--flash-file", metavar="PATH", default=None,
+                   help="embedded board only: the file that keeps its flash banks and boot "
+                        "record between commands (default: $FINESEEK_FLASH_FILE, else "
+                        "embedded-board.flash in the user's state directory, "
+                        "~/.local/state/fineseek on Linux)")
+    g.add_argument("--reset-flash", action="store_true",
+                   help="embedded board only: erase its flash file first (a factory-fresh "
+                        "board)")
+
+
+#: the environment variable that names the embedded board's flash file
+FLASH_FILE_ENV = "FINESEEK_FLASH_FILE"
+
+
+def embedded_flash_file(path: str | None = None) -> Path:
+    """Where the embedded board keeps its flash: ``path``, else ``$FINESEEK_FLASH_FILE``, else
+    ``embedded-board.flash`` in the user's state directory (platformdirs: on Linux
+    ``$XDG_STATE_HOME/fineseek``, by default ``~/.local/state/fineseek``).
+
+    Parameters
+    ----------
+    path : str, optional
+        ``--flash-file``.
+
+    Returns
+    -------
+    Path
+    """
+    chosen = path or os.environ.get(FLASH_FILE_ENV)
+    if chosen:
+        return Path(chosen).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_state_dir("fineseek")) / "embedded-board.flash"
 
 
 @dataclass
@@ -204,8 +240,10 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             transport = CanTransport(bus, _can_ids(args), fd=fd)
         else:
             from emulator.board import serve_can_board
+            from emulator.firmware_flash import FlashFile, FlashFileBusy, FlashFileError
 
             scenario = load_scenario(getattr(args, "scenario", None))
+            flash_file = embedded_flash_file(getattr(args, "flash_file", None))
             kind = "embedded"
             bitrate = args.bitrate or 1_000_000
             data_bitrate = (args.data_bitrate or 5_000_000) if fd else None
@@ -216,16 +254,27 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             master_bus = can.Bus(interface="virtual", channel=channel)
             stack.callback(master_bus.shutdown)
             ids = _can_ids(args)
-            board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
-                                    realtime=realtime, bitrate=bitrate,
-                                    data_bitrate=data_bitrate, endpoint=f"virtual:{channel}")
+            try:
+                if getattr(args, "reset_flash", False) and FlashFile.remove(flash_file):
+                    log.warning("embedded board: flash file %s erased (factory-fresh board)",
+                                flash_file)
+                board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
+                                        realtime=realtime, bitrate=bitrate,
+                                        data_bitrate=data_bitrate,
+                                        endpoint=f"virtual:{channel}", flash_file=flash_file)
+            except FlashFileBusy as exc:
+                raise LinkError(f"embedded board: {exc}") from None
+            except FlashFileError as exc:
+                raise UsageError(f"embedded board: {exc} (--flash-file, --reset-flash)") \
+                    from None
             stack.callback(board.stop)
             wire = (WireTimeModel(kind="canfd" if fd else "can", bitrate=bitrate,
                                   data_bitrate=data_bitrate, extended_id=ids.extended)
                     if realtime else None)
             transport = CanTransport(master_bus, ids, fd=fd, wire=wire)
             description = (f"embedded emulated board on a virtual CAN{' FD' if fd else ''} bus "
-                           f"({'fast' if args.fast else 'realistic wire and physics timing'})")
+                           f"({'fast' if args.fast else 'realistic wire and physics timing'}; "
+                           f"flash in {flash_file})")
         master = Master(transport, memory_map=memory_map, key_function=key_function,
                         timeouts=timeouts)
         try:

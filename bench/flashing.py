@@ -46,10 +46,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from bench.errors import CheckFailed, LinkError, UsageError
-from bench.interlocks import board_format, dsp_format, run_interlocks
 from protocol import XcpError, image
 from protocol.constants import CalPageMode, ChecksumType, Command, ErrorCode, Resource
-from protocol.errors import XcpLinkLostError, XcpResponseError
+from protocol.errors import XcpLinkLostError, XcpResponseError, XcpTransportError
 from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
 
 log = logging.getLogger(__name__)
@@ -305,15 +304,28 @@ def read_identification(master: Any) -> dict[str, Any]:
     return {name: master.read(name) for name in _ID_ITEMS}
 
 
+def _board_dsp_format(ident: Mapping[str, Any]) -> Any:
+    """The board's :class:`~protocol.dsp_format.DspFormat` from its identification block
+    (without the design package: reading the state needs no numerics)."""
+    from protocol.dsp_format import DspFormat
+
+    return DspFormat(
+        name=str(ident["id_format_name"]), coef_bits=int(ident["id_coef_bits"]),
+        coef_frac=int(ident["id_coef_frac"]), shift_min=int(ident["id_shift_min"]),
+        shift_max=int(ident["id_shift_max"]), max_sections=int(ident["id_max_sections"]),
+        gain_frac=int(ident["id_gain_frac"]), signal_frac=int(ident["id_signal_frac"]),
+        acc_bits=int(ident["id_acc_bits"]), dac_bits=int(ident["id_dac_bits"]))
+
+
 def _read_bank(master: Any, bank: int, ident: Mapping[str, Any]) -> BankState:
-    fmt = board_format(ident)
+    fmt = _board_dsp_format(ident)
     seg = master.memory_map.segment(_SEGMENT[bank])
-    size = image.image_size(dsp_format(fmt))
+    size = image.image_size(fmt)
     data = master.verified_upload(seg.address, size)
     if data == b"\xff" * size:
         return BankState(bank, True, False, None, None)
     try:
-        img = image.unpack(data, dsp_format(fmt), fmt.loop_rate_hz)
+        img = image.unpack(data, fmt, int(ident["id_loop_rate"]))
     except image.ImageError as exc:
         return BankState(bank, False, False, None, str(exc))
     return BankState(bank, False, True, img.crc32, None)
@@ -661,8 +673,8 @@ class ResumePolicy:
     fault                                  decision
     =====================================  =================================================
     ``resumes`` resumes made already       give up
-    the link is lost (SYNCH unanswered)    give up: the board is gone (a power cut, a cable);
-                                           a second flash resumes from what it left
+    the link is lost (SYNCH unanswered,    give up: the board is gone (a power cut, a cable);
+    or the port itself fails)              a second flash resumes from what it left
     a refusal no resume changes (access    give up
     denied: the active bank; write
     protected; unknown command; bad page,
@@ -716,8 +728,8 @@ class ResumePolicy:
         """
         if resumes >= self.resumes:
             return Resume(False, why=f"{resumes} resumes made already")
-        if isinstance(error, XcpLinkLostError):
-            return Resume(False, why="the board stopped answering")
+        if isinstance(error, XcpLinkLostError | XcpTransportError):
+            return Resume(False, why="the board stopped answering, or its line went away")
         if isinstance(error, XcpResponseError):
             if error.code in _PERMANENT:
                 return Resume(False, why="the board refuses it")
@@ -1055,6 +1067,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         The board failed or refused a step and the policy gave up (exit 3); the message names
         the step.
     """
+    from bench.interlocks import board_format, run_interlocks
+
     data = bytes(data)
     policy = policy or ResumePolicy()
     run, ident, found, resumes = _begin(master, on_event, reconnect, policy)

@@ -3,6 +3,10 @@ line, until SIGINT or SIGTERM.
 
 The first line on stdout is ``endpoint: ...``: the bench arguments that reach the board
 (``--can INTERFACE:CHANNEL [--fd]`` or ``--serial PATH``).
+
+``--flash-file PATH`` keeps the board's flash banks and boot record in a file: the board boots
+what it holds, every erase and program reaches it at once, and a process killed in the middle
+of a flash (SIGKILL) leaves it as a power cut leaves a real board's flash.
 """
 
 from __future__ import annotations
@@ -37,6 +41,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="CAN FD data-phase bit rate, bit/s (default 5000000)")
     p.add_argument("--baudrate", type=int, default=921_600,
                    help="SxI baud rate, bit/s (default 921600)")
+    p.add_argument("--flash-file", metavar="PATH", default=None,
+                   help="keep the flash banks and the boot record in this file (created "
+                        "erased if missing) so that they outlive the process; default: flash "
+                        "in memory, erased at every start")
     p.set_defaults(func=run)
 
 
@@ -45,6 +53,7 @@ def _start(args: argparse.Namespace, scenario):
     from emulator.board import serve_can_board, serve_serial_board
 
     realtime = not args.fast
+    flash_file = args.flash_file
     if args.can is not None:
         import can
 
@@ -60,23 +69,33 @@ def _start(args: argparse.Namespace, scenario):
         except (can.CanError, OSError, ValueError, ImportError) as exc:
             raise LinkError(f"cannot open CAN {args.can}: {exc}") from None
         endpoint = f"--can {args.can}" + (" --fd" if args.fd else "")
-        board = serve_can_board(bus, scenario=scenario, fd=args.fd, realtime=realtime,
-                                bitrate=args.bitrate, data_bitrate=args.data_bitrate,
-                                endpoint=endpoint)
+        try:
+            board = serve_can_board(bus, scenario=scenario, fd=args.fd, realtime=realtime,
+                                    bitrate=args.bitrate, data_bitrate=args.data_bitrate,
+                                    endpoint=endpoint, flash_file=flash_file)
+        except BaseException:
+            bus.shutdown()
+            raise
         return board, endpoint, [bus.shutdown]
     if args.serial == "pty":
         from emulator.board_pty import PtyPort
 
         port = PtyPort()
         endpoint = f"--serial {port.name}"
-        board = serve_serial_board(port, scenario=scenario, baudrate=args.baudrate,
-                                   realtime=realtime, endpoint=endpoint)
+        try:
+            board = serve_serial_board(port, scenario=scenario, baudrate=args.baudrate,
+                                       realtime=realtime, endpoint=endpoint,
+                                       flash_file=flash_file)
+        except BaseException:
+            port.close()
+            raise
         return board, endpoint, [port.close]
     from protocol import XcpError
 
     try:
         board = serve_serial_board(args.serial, scenario=scenario, baudrate=args.baudrate,
-                                   realtime=realtime, endpoint=f"--serial {args.serial}")
+                                   realtime=realtime, endpoint=f"--serial {args.serial}",
+                                   flash_file=flash_file)
     except XcpError as exc:
         raise LinkError(str(exc)) from None
     return board, f"--serial {args.serial}", []
@@ -96,8 +115,11 @@ def run(args: argparse.Namespace) -> int:
     board, endpoint, closers = _start(args, scenario)
     try:
         print(f"endpoint: {endpoint}", flush=True)
+        kept = board.firmware.flash_file
         print(f"board: {board.firmware.identification(0).decode()} "
-              f"({'fast' if args.fast else 'realtime'})", file=sys.stderr, flush=True)
+              f"({'fast' if args.fast else 'realtime'}; flash "
+              f"{'in ' + kept if kept else 'in memory'}; booted "
+              f"{board.firmware.boot_source.name})", file=sys.stderr, flush=True)
         while not stop.wait(0.2):
             if not board.running:
                 raise LinkError(f"the board stopped serving: {board.server.error}")

@@ -83,3 +83,26 @@ def test_rollback_without_a_bank_is_a_usage_error(capsys):
 def test_image_and_rollback_exclude_each_other(capsys, images):
     code, _, err = run(capsys, str(images["good"]), "--state")
     assert code == 2 and "take no IMAGE" in err
+
+
+def test_the_embedded_board_keeps_its_flash_between_commands(capsys, images, tmp_path):
+    flash_file = tmp_path / "board.flash"
+    where = ("--flash-file", str(flash_file))
+    code, _, _ = run(capsys, str(images["good"]), "--k-c", "1.6", *where)
+    assert code == 0 and flash_file.exists()
+    code, out, _ = run(capsys, "--state", "--json", *where)
+    state = json.loads(out)
+    assert code == 0 and state["boot_source"] == 1 and state["banks"]["A"]["valid"]
+    # rollback means something now: nothing to go back to but the factory board's erased B
+    code, _, err = run(capsys, "--rollback", *where)
+    assert code == 2 and "bank B erased: nothing to roll back to" in err
+    # and a reset flash file is a factory-fresh board again
+    code, out, _ = run(capsys, "--state", "--json", "--reset-flash", *where)
+    assert code == 0 and json.loads(out)["boot_source"] == 3
+
+
+def test_a_flash_file_that_is_not_one_is_a_usage_error(capsys, tmp_path):
+    bogus = tmp_path / "bogus.flash"
+    bogus.write_text("hello\n")
+    code, _, err = run(capsys, "--state", "--flash-file", str(bogus))
+    assert code == 2 and "not a fineseek flash file" in err and err.count("\n") == 1
