@@ -38,6 +38,7 @@ class Trial:
     outcome: str
     detail: str = ""
     injected: dict[str, int] = field(default_factory=dict)
+    resumes: int = 0          # faults the flash procedure resumed after
 
 
 def scaled_image(firmware, factor: float) -> bytes:
@@ -107,7 +108,7 @@ def flash_trial(transport: str, seed: int) -> Trial:
             if not (result.verified and ref[:len(new)] == new and src == result.bank):
                 return Trial("silent", "flash reported success but the board runs something "
                              "else", injected)
-            return Trial("ok", "", injected)
+            return Trial("ok", "", injected, len(result.recoveries))
         return Trial("error" if error else "silent", error, injected)
 
 
