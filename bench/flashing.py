@@ -514,10 +514,14 @@ def plan_flash(found: BoardState, crc32: int, *, ram_only: bool = False,
         return FlashPlan(trial, 0, crc32, done="RAM trial passed; flash untouched (the trial "
                          "image runs until the next reset)")
     target, resumed = found.inactive_bank, None
+    sel = found.selected_bank
     if active is not None and found.banks[active].crc32 == crc32 and found.running_crc == crc32:
         target, resumed = active, "booted-uncommitted"   # booted by fall-back, record missing
+    elif (sel is not None and sel != active and found.banks[sel].valid
+          and found.banks[sel].crc32 == crc32):
+        target, resumed = sel, "pending-reset"           # committed, not yet rebooted
     elif found.banks[target].valid and found.banks[target].crc32 == crc32:
-        resumed = "pending-reset" if found.selected_bank == target else "programmed"
+        resumed = "programmed"
     old_bank = next((b for b in (keep, active, BANK_A, BANK_B)
                      if b is not None and b != target and found.banks[b].valid), None)
     steps = [*trial, *([FlashStep("note", target)] if resumed else []),

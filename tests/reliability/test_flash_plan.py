@@ -14,9 +14,19 @@ from bench.flashing import (
     BankState,
     BoardState,
     FlashPlan,
+    ResumePolicy,
     plan_flash,
     plan_revert,
     plan_rollback,
+)
+from protocol.constants import Command, ErrorCode
+from protocol.errors import (
+    XcpLinkLostError,
+    XcpPacketError,
+    XcpResponseError,
+    XcpTimeoutError,
+    XcpTransportError,
+    XcpVerifyError,
 )
 
 FACTORY, RAM = 3, 0
@@ -50,10 +60,12 @@ def actions(plan: FlashPlan) -> list[str]:
     return [s.action for s in plan.steps]
 
 
-def assert_guarantees(plan: FlashPlan, found: BoardState) -> None:
+def assert_guarantees(plan: FlashPlan, found: BoardState, trial_passed: bool = False) -> None:
     names = actions(plan)
-    if "unlock" in names and plan.resumed != "rollback":   # (a rollback boots a known bank)
+    if "unlock" in names and plan.resumed != "rollback" and not trial_passed:
         assert names.index("ram-check") < names.index("unlock")        # RAM trial first
+    if trial_passed:
+        assert "ram-trial" not in names                                 # not repeated
     writes = [i for i, s in enumerate(plan.steps) if s.action in ("program", "erase", "commit")]
     if "commit" in names:
         assert plan.steps[writes[-1]].action == "commit"                # the marker is last
@@ -176,3 +188,93 @@ def test_rollback_refuses_when_there_is_nothing_to_go_back_to():
         plan_rollback(FRESH)
     with pytest.raises(UsageError, match="bank B erased: nothing to roll back to"):
         plan_rollback(ON_A)
+
+
+# -- resuming after a fault: the same planners, the state read again -------------------------
+def test_a_resume_skips_the_ram_trial_that_passed_and_keeps_the_guarantees():
+    first = plan_flash(ON_A, NEW)
+    torn_b = board(bank(1, OLD), bank(2, problem="torn"), booted=BANK_A, running=NEW,
+                   selected=BANK_A, sequence=1, interrupted=("torn-bank",))
+    plan = plan_flash(torn_b, NEW, trial_passed=True, previous=first)
+    assert actions(plan) == ["unlock", "program", "commit", "reset", "reverify", "health"]
+    program = plan.steps[1]
+    assert (program.bank, program.erase, program.may_erase) == (BANK_B, True, True)
+    assert plan.steps[-1].bank == BANK_A
+    assert_guarantees(plan, torn_b, trial_passed=True)
+
+
+def test_a_commit_cut_short_reads_the_record_again_and_never_reuses_its_sequence():
+    first = plan_flash(ON_A, NEW)                       # commits B with sequence 2
+    # the record erased (cut between the erase and the program): commit again, sequence 2
+    erased = board(bank(1, OLD), bank(2, NEW), booted=BANK_A, running=NEW, selected=None,
+                   interrupted=("no-boot-record",))
+    plan = plan_flash(erased, NEW, trial_passed=True, previous=first)
+    steps = {s.action: s for s in plan.steps}
+    assert plan.resumed == "programmed" and not steps["program"].erase
+    assert steps["commit"].bank == BANK_B and steps["commit"].sequence == 2
+    # the record written (only its answer lost): reset, no second commit
+    written = board(bank(1, OLD), bank(2, NEW), booted=BANK_A, running=NEW, selected=BANK_B,
+                    sequence=2, interrupted=("pending-reset",))
+    plan = plan_flash(written, NEW, trial_passed=True, previous=first)
+    assert actions(plan) == ["note", "unlock", "reset", "reverify", "health"]
+    assert plan.steps[-1].bank == BANK_A
+    # the old record still there (the erase never arrived): commit, sequence 2
+    old_record = board(bank(1, OLD), bank(2, NEW), booted=BANK_A, running=NEW,
+                       selected=BANK_A, sequence=1)
+    plan = plan_flash(old_record, NEW, trial_passed=True, previous=first)
+    assert plan.steps[actions(plan).index("commit")].sequence == 2
+
+
+def test_a_factory_board_committed_but_not_reset_is_only_reset_into_that_bank():
+    committed = board(bank(1, NEW), bank(2, erased=True), booted=FACTORY, running=NEW,
+                      selected=BANK_A, sequence=1, interrupted=("pending-reset",))
+    plan = plan_flash(committed, NEW, trial_passed=True, previous=plan_flash(FRESH, NEW))
+    assert plan.resumed == "pending-reset" and plan.bank == BANK_A
+    assert "program" not in actions(plan) and "commit" not in actions(plan)
+
+
+def test_a_health_check_cut_by_a_fault_is_rerun_with_the_bank_to_revert_to():
+    first = plan_flash(ON_A, NEW)
+    booted_new = board(bank(1, OLD), bank(2, NEW), booted=BANK_B, running=NEW,
+                       selected=BANK_B, sequence=2)
+    plan = plan_flash(booted_new, NEW, trial_passed=True, previous=first)
+    assert actions(plan) == ["note", "reverify", "health"] and plan.steps[-1].bank == BANK_A
+
+
+def test_a_revert_or_rollback_cut_by_a_fault_goes_on_towards_the_same_bank():
+    reverting = board(bank(1, OLD), bank(2, NEW), booted=BANK_B, running=NEW,
+                      selected=BANK_A, sequence=3, interrupted=("pending-reset",))
+    back = plan_revert(reverting, BANK_A)
+    assert back is not None and actions(back) == ["note", "unlock", "reset", "reverify"]
+    done = board(bank(1, OLD), bank(2, NEW), booted=BANK_A, running=OLD, selected=BANK_A,
+                 sequence=3)
+    assert actions(plan_revert(done, BANK_A)) == ["note", "reverify"]
+    # a rollback to B: the first state chose B; after the commit the board boots... still A
+    plan = plan_rollback(board(bank(1, OLD), bank(2, OTHER), booted=BANK_A, running=OLD,
+                               selected=BANK_B, sequence=5), target=BANK_B)
+    assert plan.bank == BANK_B and actions(plan) == ["note", "unlock", "reset", "reverify"]
+
+
+def refused(code: int, command: int = Command.PROGRAM) -> XcpResponseError:
+    return XcpResponseError(f"refused 0x{code:02X}", code, command)
+
+
+def test_the_resume_policy():
+    policy = ResumePolicy(resumes=8, key_rejections=1, lockout_wait_s=0.6)
+    for error in (XcpTimeoutError("t"), XcpPacketError("p"), XcpVerifyError("v"),
+                  refused(ErrorCode.ERR_SEQUENCE), refused(ErrorCode.ERR_ACCESS_LOCKED),
+                  None):
+        decision = policy.decide("program", error, 0)
+        assert decision.resume and decision.wait_s == 0
+    assert not policy.decide("program", XcpTimeoutError("t"), 8).resume      # budget spent
+    for gone in (XcpLinkLostError("SYNCH unanswered"), XcpTransportError("port gone")):
+        assert not policy.decide("commit", gone, 0).resume
+    for code in (ErrorCode.ERR_ACCESS_DENIED, ErrorCode.ERR_WRITE_PROTECTED,
+                 ErrorCode.ERR_CMD_UNKNOWN):
+        assert not policy.decide("program", refused(code), 0).resume
+    rejected = refused(ErrorCode.ERR_ACCESS_LOCKED, Command.UNLOCK)
+    first = policy.decide("unlock", rejected, 0, key_rejections=0)
+    assert first.resume and first.key_rejected and first.wait_s == 0.6
+    assert not policy.decide("unlock", rejected, 1, key_rejections=1).resume
+    locked_out = refused(ErrorCode.ERR_RESOURCE_TEMPORARY_NOT_ACCESSIBLE, Command.GET_SEED)
+    assert policy.decide("unlock", locked_out, 1).wait_s == 0.6
