@@ -2,9 +2,11 @@
 
 ``fineseek flash IMAGE`` runs bench.flashing.flash: interlocks, RAM-page trial with a seek
 test, the inactive flash bank, board and host CRC-32, the boot record (commit marker) last,
-reset, re-verify, health check (reverting to the old bank if it fails). ``--ram-only`` stops
-after the RAM trial; ``--rollback`` switches back to the other valid bank (or undoes an
-interrupted attempt); ``--state`` only reports what the board holds.
+reset, re-verify, health check (reverting to the old bank if it fails); a link fault in any
+step is resumed from the board's state read again. ``--ram-only`` stops after the RAM trial;
+``--rollback`` switches back to the other valid bank (or undoes an interrupted attempt);
+``--state`` only reports what the board holds. The embedded board keeps its flash between
+commands (``--flash-file``, ``--reset-flash``; docs/flashing.md).
 """
 
 from __future__ import annotations
@@ -121,6 +123,7 @@ def _print(result: Any, as_json: bool, what: str) -> None:
     if as_json:
         out = {"action": what, **result.summary(), "steps": result.steps,
                "resumed": result.resumed, "reverted": result.reverted,
+               "recoveries": list(result.recoveries),
                "found": result.found.as_dict(),
                "final": result.final.as_dict() if result.final else None,
                "seeks": [{"passed": s.passed, "message": s.message, **dict(s.data)}
@@ -134,7 +137,9 @@ def _print(result: Any, as_json: bool, what: str) -> None:
     else:
         print(f"{what}: bank {'?AB'[result.bank]} boots CRC 0x{result.crc32:08X}, verified "
               f"{'yes' if result.verified else 'no'}"
-              + (f" (resumed: {result.resumed})" if result.resumed else ""))
+              + (f" (resumed: {result.resumed})" if result.resumed else "")
+              + (f"; resumed after {len(result.recoveries)} link fault"
+                 f"{'s' if len(result.recoveries) != 1 else ''}" if result.recoveries else ""))
     for s in result.seeks:
         print(f"  seek {'passed' if s.passed else 'FAILED'}: {s.message}")
 
