@@ -197,11 +197,17 @@ class SxiDeframer:
         self.errors[kind] += 1
         log.debug("SxI %s error: %s", kind, detail)
 
-    def feed(self, data: bytes, now: float) -> list[bytes]:
-        """Consume received bytes (arrived at monotonic time ``now``); return whole packets."""
+    def feed(self, data: bytes, now: float, queued: bool = False) -> list[bytes]:
+        """Consume received bytes (arrived at monotonic time ``now``); return whole packets.
+
+        ``queued``: the bytes had been waiting to be read (the reader was away: on a loaded
+        host it can be descheduled for longer than the inter-byte timeout), so when they
+        arrived is unknown and they do not time the partial frame out; the next read that
+        finds the line idle for longer than the timeout does."""
         if (
             self._buffer
             and self._last_byte_at is not None
+            and not (data and queued)
             and now - self._last_byte_at > self.inter_byte_timeout_s
         ):
             self._error("timeout", f"partial frame of {len(self._buffer)} bytes timed out")
@@ -389,11 +395,12 @@ class SerialTransport:
 
     def _read_some(self) -> None:
         try:
-            waiting = getattr(self.port, "in_waiting", 0) or 1
-            data = self.port.read(waiting)
+            waiting = getattr(self.port, "in_waiting", 0)
+            data = self.port.read(waiting or 1)
         except OSError as exc:   # a device unplugged, a pty whose board process died
             raise XcpTransportError(f"serial port {self._name()}: {exc}") from exc
-        self._packets.extend(self.deframer.feed(data, time.monotonic()))
+        # bytes already waiting came while this reader was away, not necessarily late
+        self._packets.extend(self.deframer.feed(data, time.monotonic(), queued=bool(waiting)))
 
     def receive(self, timeout: float) -> bytes | None:
         """Return the next packet or None after ``timeout`` seconds."""
@@ -411,7 +418,7 @@ class SerialTransport:
         try:
             while getattr(self.port, "in_waiting", 0):
                 self._packets.extend(self.deframer.feed(self.port.read(self.port.in_waiting),
-                                                        time.monotonic()))
+                                                        time.monotonic(), queued=True))
                 count += len(self._packets)
                 self._packets.clear()
         except OSError as exc:

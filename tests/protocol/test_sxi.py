@@ -74,6 +74,19 @@ def test_resynchronizes_after_garbage_lost_byte_and_partial_frame():
     assert deframer.errors["timeout"] == 1
 
 
+def test_a_reader_away_longer_than_the_timeout_loses_nothing_that_was_waiting():
+    """On a loaded host the reader can be descheduled in the middle of a frame; the rest of
+    the frame was waiting in the port, not late: it completes the frame. A line found idle
+    for longer than the timeout still drops the partial frame."""
+    framer, deframer = SxiFramer(), SxiDeframer(inter_byte_timeout_s=0.02)
+    frame = framer.encode(b"\xff" + bytes(range(40)))
+    assert deframer.feed(frame[:10], now=0.0) == []
+    assert deframer.feed(frame[10:], now=0.5, queued=True) == [b"\xff" + bytes(range(40))]
+    assert deframer.errors["timeout"] == 0
+    assert deframer.feed(frame[:10], now=1.0) == []
+    assert deframer.feed(b"", now=1.05) == [] and deframer.errors["timeout"] == 1
+
+
 def test_whole_frame_behind_a_dead_one_is_found_at_the_timeout():
     framer, deframer = SxiFramer(), SxiDeframer(inter_byte_timeout_s=0.01)
     dead = framer.encode(b"\xff" * 40)[:20]  # announces 40 bytes, 20 arrive
