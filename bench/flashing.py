@@ -771,7 +771,9 @@ class _Run:
     def step(self, name: str) -> Iterator[None]:
         try:
             yield
-        except XcpError as exc:
+        except FlashError:
+            raise
+        except (XcpError, LinkError) as exc:   # LinkError: e.g. a seek test's capture
             self.event("error", f"{name} failed: {exc}", step=name)
             raise FlashError(name, str(exc), exc) from exc
         self.steps.append(name)

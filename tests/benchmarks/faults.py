@@ -17,9 +17,16 @@ import json
 import logging
 import os
 import platform
+import sys
 import time
 
-from tests.reliability.campaigns import capture_trial, flash_trial, pgm_commands, power_cut_trial
+from tests.reliability.campaigns import (
+    CutNotReached,
+    capture_trial,
+    flash_trial,
+    pgm_commands,
+    power_cut_trial,
+)
 
 
 def main() -> None:
@@ -31,7 +38,8 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = ap.parse_args()
     logging.basicConfig(level=logging.CRITICAL)
-    say = (lambda *a, **k: None) if args.json else print
+    say = (lambda *a, **k: print(*a, **k, file=sys.stderr, flush=True)) if args.json \
+        else print
     say(f"fault campaign: {args.trials} trials per transport and kind, seed {args.seed}, "
         f"{platform.node()} ({os.cpu_count()} cores, load {os.getloadavg()[0]:.2f})")
     say(f"{'transport':10} {'kind':8} {'ok':>5} {'error':>6} {'silent':>7} {'faults':>7} "
@@ -68,16 +76,31 @@ def main() -> None:
         found: collections.Counter = collections.Counter()
         cuts = [(0, "before")] + [(k, "after") for k in range(len(seq))] + \
             [(len(seq) - 1, "during")]
+        failed, unplaced = [], 0
         for k, how in cuts:
-            out = power_cut_trial(transport, k, how)
-            found[(out.runs, ",".join(out.interrupted) or "clean")] += 1
+            for _attempt in range(3):     # a cut the harness could not place is tried again
+                try:
+                    out = power_cut_trial(transport, k, how)
+                except CutNotReached:
+                    continue
+                except AssertionError as exc:       # a guarantee broken: count, go on
+                    failed.append(f"{how} #{k}: {exc}")
+                    say(f"  POWER CUT FAILED ({transport} {how} #{k}): {exc}")
+                    break
+                found[(out.runs, ",".join(out.interrupted) or "clean")] += 1
+                break
+            else:
+                unplaced += 1
         seconds = time.monotonic() - t0
-        cuts_rows.append({"transport": transport, "cuts": len(cuts), "recovered": len(cuts),
-                          "seconds": seconds,
+        recovered = sum(found.values())
+        cuts_rows.append({"transport": transport, "cuts": len(cuts), "recovered": recovered,
+                          "failed": len(failed), "unplaced": unplaced, "seconds": seconds,
+                          "failures": failed,
                           "found": {f"{r}/{s}": n for (r, s), n in sorted(found.items())}})
-        say(f"{transport:10} {'powercut':8} {len(cuts):5d} {0:6d} {0:7d} {len(cuts):7d} "
-            f"{seconds:7.1f}  booted/state: "
-            + ", ".join(f"{r}/{s} x{n}" for (r, s), n in sorted(found.items())))
+        say(f"{transport:10} {'powercut':8} {recovered:5d} {len(failed):6d} {0:7d} "
+            f"{len(cuts):7d} {seconds:7.1f}  booted/state: "
+            + ", ".join(f"{r}/{s} x{n}" for (r, s), n in sorted(found.items()))
+            + (f"; {unplaced} cut points not reached" if unplaced else ""))
     say(f"silent corruptions: {sum(r['silent'] for r in rows)}")
     if args.json:
         print(json.dumps({"trials": args.trials, "seed": args.seed, "cores": os.cpu_count(),

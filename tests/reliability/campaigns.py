@@ -147,6 +147,11 @@ def pgm_commands(transport: str) -> list[int]:
     return seen[start:end + 1]
 
 
+class CutNotReached(AssertionError):
+    """The interrupted flash ended before the planned cut point (e.g. it gave up early on a
+    loaded host): the trial says nothing about the board, and may be run again."""
+
+
 @dataclass
 class CutOutcome:
     """What one power cut left and what the bench did about it."""
@@ -191,7 +196,8 @@ def power_cut_trial(transport: str, index: int, how: str = "after") -> CutOutcom
             error = f"{type(exc).__name__}: {exc}"
         rig.power.disarm()
         rig.master.timeouts = Timeouts()
-        assert rig.power.cuts == 1, f"cut point {index} never reached"
+        if rig.power.cuts != 1:
+            raise CutNotReached(f"cut point {index} never reached ({error or 'no error'})")
         # the board boots a CRC-valid controller, the old or the new one
         src, ref = running_image(rig.firmware)
         assert src in BANKS, f"{counting['where']}: booted {ControllerSource(src).name}"
