@@ -111,8 +111,19 @@ def run(args: argparse.Namespace) -> int:
         log.info("signal %d: stopping the board", signum)
         stop.set()
 
+    from emulator.firmware_flash import FlashFileBusy
+
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    board, endpoint, closers = _start(args, scenario)
+    try:
+        board, endpoint, closers = _start(args, scenario)
+    except FlashFileBusy as exc:          # another board runs on that flash: exit 3
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        raise LinkError(str(exc)) from None
+    except BaseException:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        raise
     try:
         print(f"endpoint: {endpoint}", flush=True)
         kept = board.firmware.flash_file

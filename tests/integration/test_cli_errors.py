@@ -238,3 +238,18 @@ def test_a_run_step_error_gets_the_cli_exit_code(tmp_path, exc, outcome, code):
                      software_version="0.1.0").run()
     assert (result.outcome.value, result.exit_code) == (outcome, code)
     assert result.error == f"flash: {exc}"
+
+
+def test_emulate_refuses_a_flash_file_that_is_not_one_or_is_in_use(capsys, tmp_path):
+    junk = tmp_path / "junk.flash"
+    junk.write_text("not flash\n")
+    code, _, err = run_cli(capsys, "emulate", "--serial", "pty", "--fast", "--flash-file", junk)
+    assert code == 2 and "not a fineseek flash file" in one_error_line(err)
+    held = tmp_path / "held.flash"
+    board = Firmware(flash_file=held)              # another board runs on it
+    try:
+        code, _, err = run_cli(capsys, "emulate", "--serial", "pty", "--fast",
+                               "--flash-file", held)
+        assert code == 3 and "in use by another board" in one_error_line(err)
+    finally:
+        board.close()
