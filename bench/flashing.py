@@ -45,7 +45,9 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+from bench.board_client import read_identity
 from bench.errors import CheckFailed, LinkError, UsageError
+from boardspec import BoardIdentity
 from protocol import XcpError, image
 from protocol.constants import CalPageMode, ChecksumType, Command, ErrorCode, Resource
 from protocol.errors import XcpLinkLostError, XcpResponseError, XcpTransportError
@@ -68,7 +70,6 @@ __all__ = [
     "plan_flash",
     "plan_revert",
     "plan_rollback",
-    "read_identification",
     "read_state",
     "rollback",
 ]
@@ -293,60 +294,37 @@ class FlashResult:
 # reading the board
 
 
-_ID_ITEMS = ("id_board", "id_firmware", "id_format_name", "id_coef_bits", "id_coef_frac",
-             "id_shift_min", "id_shift_max", "id_max_sections", "id_gain_frac",
-             "id_signal_frac", "id_acc_bits", "id_dac_bits", "id_adc_bits", "id_vm_full_scale",
-             "id_uf_full_scale", "id_loop_rate", "id_delay_ticks", "id_track_pitch")
-
-
-def read_identification(master: Any) -> dict[str, Any]:
-    """The board's identification block, by name (``id_board`` ... ``id_delay_ticks``)."""
-    return {name: master.read(name) for name in _ID_ITEMS}
-
-
-def _board_dsp_format(ident: Mapping[str, Any]) -> Any:
-    """The board's :class:`~protocol.dsp_format.DspFormat` from its identification block
-    (without the design package: reading the state needs no numerics)."""
-    from protocol.dsp_format import DspFormat
-
-    return DspFormat(
-        name=str(ident["id_format_name"]), coef_bits=int(ident["id_coef_bits"]),
-        coef_frac=int(ident["id_coef_frac"]), shift_min=int(ident["id_shift_min"]),
-        shift_max=int(ident["id_shift_max"]), max_sections=int(ident["id_max_sections"]),
-        gain_frac=int(ident["id_gain_frac"]), signal_frac=int(ident["id_signal_frac"]),
-        acc_bits=int(ident["id_acc_bits"]), dac_bits=int(ident["id_dac_bits"]))
-
-
-def _read_bank(master: Any, bank: int, ident: Mapping[str, Any]) -> BankState:
-    fmt = _board_dsp_format(ident)
+def _read_bank(master: Any, bank: int, ident: BoardIdentity) -> BankState:
+    fmt = ident.format
     seg = master.memory_map.segment(_SEGMENT[bank])
     size = image.image_size(fmt)
     data = master.verified_upload(seg.address, size)
     if data == b"\xff" * size:
         return BankState(bank, True, False, None, None)
     try:
-        img = image.unpack(data, fmt, int(ident["id_loop_rate"]))
+        img = image.unpack(data, fmt, fmt.loop_rate_hz)
     except image.ImageError as exc:
         return BankState(bank, False, False, None, str(exc))
     return BankState(bank, False, True, img.crc32, None)
 
 
-def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardState:
+def read_state(master: Any, ident: BoardIdentity | None = None) -> BoardState:
     """Read the board's flash state (banks, boot record, what runs) without changing it.
 
     Parameters
     ----------
     master : protocol.Master
         Connected, with the board's memory map.
-    ident : dict, optional
-        :func:`read_identification` (read here if not given).
+    ident : boardspec.BoardIdentity, optional
+        The board's identification, as the connection read it (``BoardClient.identify()``;
+        read here if not given).
 
     Raises
     ------
     protocol.XcpError
         If the board does not answer.
     """
-    ident = ident or read_identification(master)
+    ident = ident or read_identity(master.read)
     boot = master.memory_map.segment("BOOT")
     record = master.verified_upload(boot.address, BOOT_RECORD_SIZE)
     parsed = parse_boot_record(record)
@@ -363,7 +341,7 @@ def read_state(master: Any, ident: Mapping[str, Any] | None = None) -> BoardStat
     elif selected is not None and selected != boot_source:
         findings.append("pending-reset")
     return BoardState(
-        board=str(ident["id_board"]), firmware=str(ident["id_firmware"]),
+        board=ident.board, firmware=ident.firmware,
         boot_source=boot_source, controller_source=int(master.read("controller_source")),
         running_crc=int(master.read("controller_crc")), selected_bank=selected,
         boot_sequence=parsed[1] if parsed else None, banks=banks,
@@ -819,7 +797,7 @@ class _Run:
         self.event("reset", "PROGRAM_RESET: the board rebooted and answered CONNECT")
 
 
-def _expect_running(run: _Run, bank: int, crc32: int, ident: Mapping[str, Any]) -> BoardState:
+def _expect_running(run: _Run, bank: int, crc32: int, ident: BoardIdentity) -> BoardState:
     with run.step("reverify"):
         state = read_state(run.master, ident)
     problems = []
@@ -853,7 +831,7 @@ class _Executor:
     """Carries a :class:`FlashPlan` out over the master; the decisions are the plan's and the
     :class:`ResumePolicy`'s."""
 
-    def __init__(self, run: _Run, result: FlashResult, ident: Mapping[str, Any],
+    def __init__(self, run: _Run, result: FlashResult, ident: BoardIdentity,
                  data: bytes = b"", seek_test: SeekTest | None = None,
                  policy: ResumePolicy | None = None) -> None:
         self.run = run
@@ -996,9 +974,11 @@ class _Executor:
 
 
 def _begin(master: Any, on_event: EventHook | None, reconnect: Callable[[], None] | None,
-           policy: ResumePolicy) -> tuple[_Run, dict[str, Any], BoardState, int]:
-    """Read the board's identification and state (resuming after faults as ``policy``
-    says); returns the run, the identification, the state and the resumes it took."""
+           policy: ResumePolicy, ident: BoardIdentity | None = None
+           ) -> tuple[_Run, BoardIdentity, BoardState, int]:
+    """Read the board's identification (unless the connection did) and state, resuming after
+    faults as ``policy`` says; returns the run, the identification, the state and the
+    resumes it took."""
     run = _Run(master, on_event, reconnect)
     resumes = 0
     while True:
@@ -1006,7 +986,7 @@ def _begin(master: Any, on_event: EventHook | None, reconnect: Callable[[], None
             if resumes:
                 run.reconnect()
             with run.step("state"):
-                ident = read_identification(master)
+                ident = ident or read_identity(master.read)
                 found = read_state(master, ident)
             break
         except LinkError as exc:
@@ -1023,6 +1003,7 @@ def _begin(master: Any, on_event: EventHook | None, reconnect: Callable[[], None
 def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = False,
           plant: Any = None, seek: Any = None, on_event: EventHook | None = None,
           reconnect: Callable[[], None] | None = None,
+          ident: BoardIdentity | None = None,
           policy: ResumePolicy | None = None) -> FlashResult:
     """Trial ``data`` on the RAM page and, if the seek test passes, commit it to flash.
 
@@ -1055,6 +1036,8 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         ``on_event(kind, message, data)`` for every step.
     reconnect : callable, optional
         Connect again after the reset (default: ``master.connect()``, retried for ~2.5 s).
+    ident : boardspec.BoardIdentity, optional
+        The board's identification as the connection read it (read here if not given).
     policy : ResumePolicy, optional
         When to resume after a fault (default: :class:`ResumePolicy` ()).
 
@@ -1073,12 +1056,12 @@ def flash(master: Any, data: bytes, seek_test: SeekTest, *, ram_only: bool = Fal
         The board failed or refused a step and the policy gave up (exit 3); the message names
         the step.
     """
-    from bench.interlocks import board_format, run_interlocks
+    from bench.interlocks import run_interlocks
 
     data = bytes(data)
     policy = policy or ResumePolicy()
-    run, ident, found, resumes = _begin(master, on_event, reconnect, policy)
-    fmt = board_format(ident)
+    run, ident, found, resumes = _begin(master, on_event, reconnect, policy, ident)
+    fmt = ident.format
     checks = ("image", "stability", "current") if plant is not None else ("image",)
     _, report = run_interlocks(data, fmt, plant, seek, checks)
     crc = image.unpack(data).crc32
@@ -1151,6 +1134,7 @@ def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
 
 def rollback(master: Any, *, on_event: EventHook | None = None,
              reconnect: Callable[[], None] | None = None,
+             ident: BoardIdentity | None = None,
              policy: ResumePolicy | None = None) -> FlashResult:
     """Undo the last change to the board's flash (:func:`plan_rollback` says how), resuming
     after link faults as ``policy`` says (towards the bank chosen from the first state).
@@ -1164,7 +1148,7 @@ def rollback(master: Any, *, on_event: EventHook | None = None,
         The board failed or refused a step and the policy gave up.
     """
     policy = policy or ResumePolicy()
-    run, ident, found, resumes = _begin(master, on_event, reconnect, policy)
+    run, ident, found, resumes = _begin(master, on_event, reconnect, policy, ident)
     plan = plan_rollback(found)
     result = FlashResult(bank=plan.bank, crc32=plan.crc32, verified=False, found=found,
                          steps=run.steps, resumed=plan.resumed)

@@ -22,7 +22,7 @@ from design.fixedpoint import (
     arithmetic_fidelity,
     realize,
 )
-from design.lmin import minimum_loop_gain
+from design.lmin import minimum_loop_gain, reference_amplitude
 from design.loop import DiscreteLoop, weighted_sensitivity_peak
 from design.synthesis import SynthesisResult, synthesize
 from design.weight_fit import with_harmonic_peaks
@@ -57,6 +57,8 @@ class DesignResult:
             "controller": {
                 "num": np.ravel(c.num[0][0]).tolist(), "den": np.ravel(c.den[0][0]).tolist(),
                 "order": int(r.order), "gamma": float(r.gamma), "lambda": float(r.lam),
+                "multipliers": [float(x) for x in r.scales],
+                "floor": float(r.floor),
                 "robust_gamma_worst": float(r.robust_gamma_worst),
                 "gamma_w": float(r.gamma_w),
                 "crossover_hz": [float(f) for f in r.crossover_hz],
@@ -65,6 +67,14 @@ class DesignResult:
                 "peak_controller_gain": float(r.peak_controller_gain),
                 "state_space": {"A": ss.A.tolist(), "B": ss.B.tolist(), "C": ss.C.tolist(),
                                 "D": ss.D.tolist()},
+            },
+            "unmodelled": None if r.modes is None else {
+                "loops": int(r.modes.cases), "stable": bool(r.modes.all_stable),
+                "worst_phase_margin_deg": _finite_or_none(r.modes.worst_phase_margin_deg),
+                "worst_gain_margin_db": _finite_or_none(r.modes.worst_gain_margin_db),
+                "worst_case": r.modes.worst_case, "max_t_band": float(r.modes.max_t_band),
+                "min_phase_margin_deg": float(r.modes.min_phase_margin_deg),
+                "passed": bool(r.modes.passed),
             },
             "discrete": {
                 "rate_hz": q.fmt.loop_rate_hz, "prewarp_hz": self.prewarp_hz,
@@ -91,17 +101,59 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+def reference_lines(profile_m_s: np.ndarray, rate_hz: float, window_s: float,
+                    harmonics_hz: np.ndarray, clearance: float = 0.2
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The seek reference's own spectral lines where the rotation harmonics say nothing.
+
+    Eq. (7) is ``|V_r - V_d| / v_emx`` over frequency (the paper's Fig. 10 is a curve), but
+    the disturbance lives at the rotation harmonics while a 200-track profile lives in its own
+    band (its fundamental is ``1 / window``). The lines are the multiples of ``1 / window``
+    (``window_s``: the scored window, profile plus arrival) below twice the first harmonic,
+    except those within ``clearance`` (relative) of a harmonic, with their amplitude over that
+    window (:func:`design.lmin.reference_amplitude`).
+
+    Returns
+    -------
+    freq_hz, amplitude_m_s : ndarray
+    """
+    h = np.sort(np.asarray(harmonics_hz, dtype=float))
+    if not window_s > 0 or h.size == 0:
+        return np.zeros(0), np.zeros(0)
+    f = np.arange(1, int(2.0 * h[0] * window_s) + 1) / window_s
+    f = f[[np.min(np.abs(x - h) / h) > clearance for x in f]] if f.size else f
+    return f, reference_amplitude(profile_m_s, rate_hz, f, window_s)
+
+
 def weight_from_disturbance(cfg: DesignConfig, frequency_hz: np.ndarray,
-                            amplitude_m_s: np.ndarray, reference_m_s: np.ndarray | None = None
+                            amplitude_m_s: np.ndarray, reference_m_s: np.ndarray | None = None,
+                            *, profile_m_s: np.ndarray | None = None,
+                            rate_hz: float | None = None, window_s: float | None = None
                             ) -> control.TransferFunction:
     """Fit W(s) to L_min of the disturbance harmonics (and the reference, if given).
+
+    ``reference_m_s`` is the reference's amplitude at the harmonics. With the reference
+    ``profile_m_s`` itself (per tick at ``rate_hz``) and the seek's scored ``window_s``, L_min
+    is also taken at the reference's own lines (:func:`reference_lines`): the requirement that
+    keeps the velocity error within the tolerance *during* the seek, not only at the rotation
+    harmonics while following the track.
 
     ``[weight_fit]`` keys: ``margin``, ``max_order``, ``dc_max`` (the base fit) and
     ``peak_above``, ``peak_zeta`` (a gain peak for every harmonic whose L_min exceeds
     ``peak_above``: :func:`design.weight_fit.with_harmonic_peaks`).
     """
     opts = cfg.section("weight_fit")
-    req = minimum_loop_gain(frequency_hz, amplitude_m_s, cfg.v_emx_m_s, reference_m_s)
+    f = np.atleast_1d(np.asarray(frequency_hz, dtype=float))
+    a = np.atleast_1d(np.asarray(amplitude_m_s, dtype=float))
+    r = np.zeros_like(a) if reference_m_s is None else np.atleast_1d(
+        np.asarray(reference_m_s, dtype=float))
+    if profile_m_s is not None and rate_hz and window_s:
+        fl, rl = reference_lines(profile_m_s, rate_hz, window_s, f)
+        f, a, r = np.concatenate([f, fl]), np.concatenate([a, np.zeros_like(fl)]), \
+            np.concatenate([r, rl])
+        order = np.argsort(f)
+        f, a, r = f[order], a[order], r[order]
+    req = minimum_loop_gain(f, a, cfg.v_emx_m_s, r)
     weight, _ = with_harmonic_peaks(req, peak_above=float(opts.get("peak_above", 6.0)),
                                     margin=float(opts.get("margin", 0.05)),
                                     max_order=int(opts.get("max_order", 3)),
@@ -152,37 +204,55 @@ def run_design(cfg: DesignConfig, weight: control.TransferFunction | None = None
     syn = synthesize(plant, w, cfg.synthesis)
     prewarp = float(syn.crossover_hz[-1]) if syn.crossover_hz else None
     d = tustin(syn.controller, fmt.loop_rate_hz, prewarp_hz=prewarp)
-    real, arith = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s, max_arith)
     true_like = plant.tf(driver=True)
     ws_f, _ = weighted_sensitivity_peak(DiscreteLoop(true_like, d, fmt), w)
-    lq = DiscreteLoop(true_like, real.controller, fmt)
-    ws_q, _ = weighted_sensitivity_peak(lq, w)
-    rho = lq.spectral_radius()
-    if rho >= 1.0:
-        raise VerificationError(f"quantized closed loop unstable (spectral radius {rho:.9f})")
-    if abs(ws_q / ws_f - 1) > max_quantized_change:
-        raise VerificationError(f"quantization moves ||W S||inf from {ws_f:.4f} to {ws_q:.4f}")
+
+    def quantized(real: Realization) -> tuple[float, float] | None:
+        """(||W S|| quantized, spectral radius) if the loop is stable and within the limit."""
+        lq = DiscreteLoop(true_like, real.controller, fmt)
+        rho = lq.spectral_radius()
+        if rho >= 1.0:
+            return None
+        ws_q, _ = weighted_sensitivity_peak(lq, w)
+        return (ws_q, rho) if abs(ws_q / ws_f - 1) <= max_quantized_change else None
+
+    real, arith, (ws_q, rho) = _realize_within(d, fmt, linear_mm_s * 1e-3 / fmt.vm_lsb_m_s,
+                                               max_arith, quantized)
     log.info("design: gamma %.4f, lambda %.4g, ||WS|| float %.4f, quantized %.4f, "
              "arithmetic %.2f %%", syn.gamma, syn.lam, ws_f, ws_q, 100 * arith)
     return DesignResult(w, syn, real, ws_f, ws_q, rho, prewarp or 0.0, k_c, arith)
 
 
-def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float
-                    ) -> tuple[Realization, float]:
-    """Realize with the configured linear range, or a smaller one (halving, down to an eighth)
-    if the integer arithmetic strays more than ``max_arith`` from the coefficients: a smaller
-    range leaves more headroom to lift the signals above the sections' deadbands, at the cost
-    of saturating earlier on a large error (logged)."""
+def _realize_within(d, fmt: BoardFormat, linear_lsb: float, max_arith: float, check
+                    ) -> tuple[Realization, float, tuple[float, float]]:
+    """The first realization, best arithmetic first, whose integer arithmetic strays at most
+    ``max_arith`` from its coefficients and that passes ``check`` (the quantized loop), at the
+    configured linear range or, failing that, a smaller one (halving, down to an eighth: more
+    headroom lifts the signals further above the deadbands, at the cost of saturating earlier
+    on a large error; logged)."""
     arith = math.inf
+    coefficient_failure = False
     for k in range(4):
-        real = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k)
-        arith = arithmetic_fidelity(real.controller)
-        if arith <= max_arith:
+        candidates = realize(d.zeros, d.poles, d.gain, fmt, input_peak_lsb=linear_lsb / 2**k,
+                             all_orders=True)
+        for real in candidates[:6]:  # the best six of the search's short measure
+            arith = arithmetic_fidelity(real.controller)
+            if arith > max_arith:
+                continue
+            result = check(real)
+            if result is None:
+                coefficient_failure = True
+                continue
             if k:
                 log.warning("fixed point: linear range lowered to %.3g mm/s (1/%d of the "
-                            "configured) to keep the integer arithmetic within %.0f %%",
+                            "configured) to meet the integer-arithmetic (%.0f %%) and "
+                            "quantized-loop checks",
                             linear_lsb / 2**k * fmt.vm_lsb_m_s * 1e3, 2**k, 100 * max_arith)
-            return real, arith
+            return real, arith, result
+    if coefficient_failure:
+        raise VerificationError(
+            "no order of the controller's sections keeps the quantized loop stable and "
+            "||W S||inf within the limit of the float design")
     raise VerificationError(
         f"the board's integer arithmetic strays {arith:.1%} from the controller's "
         f"coefficients on a half-LSB error (limit {max_arith:.0%}) even with an eighth of "

@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bench.units import MM_PER_M
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the velocity disturbance from MCAP captures",
@@ -56,12 +58,11 @@ def _k_c(args: argparse.Namespace) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.commands.run import load_config
     from bench.errors import UsageError
-    from bench.plan import run_plan
+    from bench.files import write_output
+    from bench.plan import load_config, run_plan
     from bench.recording import read_recording
     from bench.run_steps import disturbance_json
-    from bench.summary import atomic_write_text
     from bench.workflow import estimate_speeds
 
     cfg = load_config(args.config)
@@ -90,14 +91,14 @@ def run(args: argparse.Namespace) -> int:
     speeds = estimate_speeds(groups, cfg, k_c, plan, loop_rate or max(
         c.rate_hz for caps in groups.values() for c in caps))
     data = disturbance_json(speeds, design_rpm, k_c)
-    atomic_write_text(args.out, json.dumps(data, indent=2) + "\n")
+    write_output(args.out, json.dumps(data, indent=2) + "\n")
     if getattr(args, "json", False):
         print(json.dumps(data, indent=2))
         return 0
     for rpm, e in sorted(speeds.items()):
         a = e.average
         print(f"{rpm:g} rpm, {a.count} capture(s): " + ", ".join(
-            f"{f:.0f} Hz {v * 1e3:.3f}" for f, v in zip(a.frequency_hz[:4], a.amplitude_m_s[:4],
-                                                        strict=True)) + " mm/s")
+            f"{f:.0f} Hz {v * MM_PER_M:.3f}"
+            for f, v in zip(a.frequency_hz[:4], a.amplitude_m_s[:4], strict=True)) + " mm/s")
     print(f"K_c {k_c:.4f}; design speed {design_rpm:g} rpm -> {args.out}")
     return 0
