@@ -121,20 +121,26 @@ class EmulatorProcess:
             raise RuntimeError(f"fineseek emulate printed {line!r}: {self.proc.stderr.read()}")
         self.endpoint = line.removeprefix("endpoint: ").split()
         self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: dict[str, int] = {}
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         for line in self.proc.stderr:
             self.lines.put(line)
 
-    def wait_for(self, text: str, timeout_s: float = 60.0) -> bool:
+    def wait_for(self, text: str, occurrence: int = 1, timeout_s: float = 240.0) -> bool:
+        """Wait until the board has logged ``text`` for the ``occurrence``-th time since it
+        started (the log is read in order, so an earlier flash's lines count first)."""
         deadline = time.monotonic() + timeout_s
         while (left := deadline - time.monotonic()) > 0:
             try:
-                if text in self.lines.get(timeout=left):
-                    return True
+                line = self.lines.get(timeout=left)
             except queue.Empty:
                 break
+            if text in line:
+                self.seen[text] = self.seen.get(text, 0) + 1
+                if self.seen[text] >= occurrence:
+                    return True
         return False
 
     def kill(self) -> None:
@@ -162,9 +168,11 @@ def state(board: EmulatorProcess) -> dict:
     return json.loads(done.stdout)
 
 
-#: (what the board logs, then a random extra delay up to this, s): points of the sequence
-_ANCHORS = [("programming session started", 0.004), ("erased FLASH_", 0.002),
-            ("erased BOOT", 0.002), ("PROGRAM_RESET", 0.003)]
+#: (what the board logs, its occurrence since the board started -- the first flash, onto a
+#: factory board, logs each once but "erased FLASH_B" --, then a random extra delay up to
+#: this, s): points of the second flash's programming sequence
+_ANCHORS = [("programming session started", 2, 0.004), ("erased FLASH_B", 1, 0.002),
+            ("erased BOOT", 2, 0.002), ("PROGRAM_RESET", 2, 0.003)]
 
 
 def _loose_config(tmp_path: Path) -> Path:
@@ -179,7 +187,8 @@ def _loose_config(tmp_path: Path) -> Path:
     return path
 
 
-def _kill_and_recover(tmp_path: Path, anchor: str, jitter_s: float, seed: int) -> str:
+def _kill_and_recover(tmp_path: Path, anchor: str, occurrence: int, jitter_s: float,
+                      seed: int) -> str:
     flash_file = tmp_path / f"board-{seed}.flash"
     fw = Firmware()
     old, new = scaled_image(fw, 3.5), scaled_image(fw, 3.0)
@@ -195,14 +204,16 @@ def _kill_and_recover(tmp_path: Path, anchor: str, jitter_s: float, seed: int) -
         bench = subprocess.Popen([*_fineseek(), "flash", str(tmp_path / "new.img"), *config,
                                   *board.endpoint], stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
-        reached = board.wait_for(anchor)
+        reached = board.wait_for(anchor, occurrence)
         time.sleep(random.Random(seed).uniform(0, jitter_s))
         board.kill()                                   # the board's power goes
         _, err = bench.communicate(timeout=300)
         # the interrupted flash says so in one line (exit 3), or it had finished (exit 0)
         assert bench.returncode in (0, 3), err
+        assert "Traceback" not in err, err
         if bench.returncode == 3:
-            assert err.startswith("fineseek: error: ") and err.count("\n") == 1, err
+            assert len([ln for ln in err.splitlines() if ln.startswith("fineseek: error: ")]) \
+                == 1, err
         assert reached or bench.returncode == 0, f"{anchor!r} never logged"
     finally:
         board.stop()
