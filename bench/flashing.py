@@ -13,8 +13,9 @@ The procedure follows the field's conventions (XCP PGM; the A/B schemes of MCUbo
    ``ram_only`` stops here, the trial image stays on the working page until the next reset;
 4. **unlock** — seed/key for PGM, PROGRAM_START;
 5. **program** — erase and program the INACTIVE bank only (the board refuses the other);
-6. **verify** — the board's BUILD_CHECKSUM against the host's CRC-32 (zlib), and the bank read
-   back and decoded as an image;
+6. **verify** — the board's BUILD_CHECKSUM against the host's checksum of the same type (the
+   one the board declares, :mod:`protocol.checksum`), and the bank read back and decoded as
+   an image;
 7. **commit** — erase and program the boot record selecting the new bank: the last write;
 8. **reset** — PROGRAM_RESET, connect again;
 9. **reverify** — ``boot_source`` is the new bank, ``controller_crc`` is the image's CRC, the
@@ -48,8 +49,8 @@ from typing import Any
 from bench.board_client import read_identity
 from bench.errors import CheckFailed, LinkError, UsageError
 from boardspec import BoardIdentity
-from protocol import XcpError, image
-from protocol.constants import CalPageMode, ChecksumType, Command, ErrorCode, Resource
+from protocol import XcpArgumentError, XcpError, checksum, image
+from protocol.constants import CalPageMode, Command, ErrorCode, Resource
 from protocol.errors import XcpLinkLostError, XcpResponseError, XcpTransportError
 from protocol.memory_map import BOOT_RECORD_SIZE, boot_record, parse_boot_record
 
@@ -906,7 +907,7 @@ class _Executor:
         master = self.run.master
         cal = master.memory_map.segment("CAL")
         with self.run.step("ram-trial"):
-            master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, 0, 0)
+            master.set_cal_page(CalPageMode.ECU | CalPageMode.XCP, cal.cal_segment or 0, 0)
             master.verified_download(cal.address, self.data)
         self.run.event("ram-trial", f"image downloaded to the working page "
                        f"(0x{cal.address:08X}) and verified", address=cal.address,
@@ -919,7 +920,8 @@ class _Executor:
         if verdict.passed:
             return
         with self.run.step("ram-restore"):
-            self.run.master.copy_cal_page(0, 1, 0, 0)
+            seg = self.run.master.memory_map.segment("CAL").cal_segment or 0
+            self.run.master.copy_cal_page(seg, 1, seg, 0)
         self.run.event("ram-restore", "working page restored from the flash reference")
         raise CheckFailed(f"RAM trial: seek test failed ({verdict.message}); flash untouched")
 
@@ -1118,18 +1120,22 @@ def _program_bank(run: _Run, bank: int, data: bytes) -> None:
 
 def _verify_bank(run: _Run, bank: int, data: bytes) -> None:
     seg = run.master.memory_map.segment(_SEGMENT[bank])
-    host = zlib.crc32(data)
     with run.step("verify"):
         kind, board = run.master.build_checksum(seg.address, len(data))
         back = run.master.upload(seg.address, len(data))   # verified: a faulty link must
         # not make a good bank read back "differently"
-    if kind != ChecksumType.XCP_CRC_32 or board != host:
-        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board checksum 0x{board:08X} "
-                                   f"(type 0x{kind:02X}), host CRC-32 0x{host:08X}")
+    try:
+        host = checksum.compute(kind, data)
+    except XcpArgumentError as exc:   # a user-defined type, or a word sum of a ragged block
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: {exc}") from None
+    name = checksum.checksum_name(kind)
+    if board != host:
+        raise FlashError("verify", f"bank {BANK_LETTER[bank]}: board {name} 0x{board:08X}, "
+                                   f"host 0x{host:08X}")
     if back != data or image.validate(back) is not None:
         raise FlashError("verify", f"bank {BANK_LETTER[bank]} reads back differently")
-    run.event("verify", f"bank {BANK_LETTER[bank]}: board BUILD_CHECKSUM = host CRC-32 = "
-                        f"0x{host:08X}", bank=bank, crc32=host)
+    run.event("verify", f"bank {BANK_LETTER[bank]}: board BUILD_CHECKSUM = host {name} = "
+                        f"0x{host:08X}", bank=bank, crc32=zlib.crc32(data))
 
 
 def rollback(master: Any, *, on_event: EventHook | None = None,

@@ -19,8 +19,9 @@ Not repeated: GET_SEED/UNLOCK (a new seed restarts the exchange), the PGM comman
 (PROGRAM_START, PROGRAM_CLEAR, PROGRAM, PROGRAM_RESET: rerun the sequence from
 PROGRAM_START), USER_CMD and DISCONNECT.
 
-Bulk transfers are verified end to end: the master builds CRC-32 (zlib) of what it sent or
-received and compares it with the slave's BUILD_CHECKSUM (XCP_CRC_32); a mismatch repeats a
+Bulk transfers are verified end to end: the master builds the checksum the slave builds
+(:mod:`protocol.checksum`, any of XCP's types) of what it sent or received and compares it
+with the slave's BUILD_CHECKSUM; a mismatch repeats a
 RAM transfer once and otherwise raises :class:`~protocol.errors.XcpVerifyError`.
 """
 
@@ -28,11 +29,12 @@ from __future__ import annotations
 
 import logging
 import time
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
+from protocol import checksum
+from protocol.checksum import checksum_name
 from protocol.constants import (
     PID_ERROR,
     CalPageMode,
@@ -189,6 +191,9 @@ class Master:
         self.core = MasterCore()
         self.protection = Resource(0)
         self.checksum_block = 1 << 24
+        #: the slave's BUILD_CHECKSUM type: given (an A2L's CHECKSUM) or learned from its
+        #: first answer; None until then
+        self.checksum_type: ChecksumType | None = None
         self.stats = {
             "timeouts": 0, "repeats": 0, "synch": 0, "verify_failures": 0, "stray": 0
         }
@@ -582,18 +587,51 @@ class Master:
 
     def _check_program_block(self, chunk: Chunk, op: Operation, attempt: int,
                              error: XcpError) -> Action:
-        """Read back what a failed program block left in its range; the policy decides."""
-        (check,) = self.core.checksum_chunks(chunk.address, chunk.length, chunk.length)
-        kind, written = self._exchange(check.steps, decode=lambda r: decode_checksum(r[0]))
-        if kind != ChecksumType.XCP_CRC_32:
-            return Action.GIVE_UP
-        erased = zlib.crc32(bytes([self.ERASED_BYTE]) * chunk.length)
-        action = self.policy.program_block(op, written, zlib.crc32(chunk.data), erased, attempt)
-        log.warning("program block 0x%08X+%d failed (%s): the range reads %s -> %s",
-                    chunk.address, chunk.length, error,
-                    "written" if written == zlib.crc32(chunk.data) else
+        """Read back what a failed program block left in its range; the policy decides.
+
+        The range is checked with the slave's BUILD_CHECKSUM, of the type the board declares
+        (its A2L) or answers (:mod:`protocol.checksum`), against the block's data and an
+        erased range computed here with the same type. Where that checksum cannot tell the
+        three apart (a word sum over a block of odd size, XCP_USER_DEFINED, a value narrower
+        than 32 bits that a torn block could share with the written one, data whose value
+        equals the erased range's, a slave that refuses the block), the range is read back
+        byte for byte instead."""
+        data = bytes(chunk.data)
+        blank = bytes([self.ERASED_BYTE]) * chunk.length
+        kind = self.checksum_type
+        judged: tuple[int, int, int] | None = None
+        if kind is None or self._checksum_tells(kind, data, blank):
+            (check,) = self.core.checksum_chunks(chunk.address, chunk.length, chunk.length)
+            try:
+                kind, written = self._exchange(check.steps,
+                                               decode=lambda r: decode_checksum(r[0]))
+            except XcpResponseError:
+                kind = None   # the slave refuses this block size for its type: read it back
+            if self.checksum_type is not None and kind != self.checksum_type:
+                kind = None   # another type than the known one: a garbled answer, read back
+            if kind is not None and self._checksum_tells(kind, data, blank):
+                judged = (written, checksum.compute(kind, data), checksum.compute(kind, blank))
+        how = checksum_name(kind) if judged is not None else "read back"
+        if judged is None:
+            back = self.upload(chunk.address, chunk.length, verify=False)
+            crc = ChecksumType.XCP_CRC_32
+            judged = tuple(checksum.compute(crc, b) for b in (back, data, blank))  # type: ignore[assignment]
+        written, expected, erased = judged
+        action = self.policy.program_block(op, written, expected, erased, attempt)
+        log.warning("program block 0x%08X+%d failed (%s): the range reads (%s) %s -> %s",
+                    chunk.address, chunk.length, error, how,
+                    "written" if written == expected else
                     "erased" if written == erased else "neither erased nor written", action)
         return action
+
+    @staticmethod
+    def _checksum_tells(kind: int, data: bytes, blank: bytes) -> bool:
+        """Whether BUILD_CHECKSUM of ``kind`` tells ``data`` from ``blank`` and from a torn
+        mix of both well enough to decide a program block's fate."""
+        return (kind != ChecksumType.XCP_USER_DEFINED
+                and len(data) % checksum.element_size(kind) == 0
+                and checksum.result_bits(kind) >= 32
+                and checksum.compute(kind, data) != checksum.compute(kind, blank))
 
     #: what an erased flash byte reads (the board's convention)
     ERASED_BYTE = 0xFF
@@ -725,14 +763,25 @@ class Master:
         return self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
 
     def _verify(self, address: int, data: bytes) -> None:
-        """Compare the slave's BUILD_CHECKSUM of ``address`` with CRC-32 of ``data``.
+        """Check ``data`` at ``address`` against the slave's BUILD_CHECKSUM, computed here with
+        the type the slave answers (:mod:`protocol.checksum`; any of XCP's but
+        XCP_USER_DEFINED). A word sum checks whole words only: the bytes after the last whole
+        word are read back once more and compared instead (also while the type is not known
+        yet, as if it summed 4-byte words).
 
-        A mismatch is asked again (:attr:`policy`, scope ``verify``): a truncated, padded
-        answer on CAN reads as a wrong checksum, and only a repeated one is believed."""
+        A disagreement is asked again (:attr:`policy`, scope ``verify``): a truncated, padded
+        answer on CAN reads as a wrong checksum or as another checksum type, and only a
+        repeated one is believed. A slave that answers another type than the one declared
+        (its A2L) twice in a row is believed, with a warning."""
+        known = self.checksum_type
+        unit = checksum.element_size(known) if known is not None else 4
+        whole = len(data) - len(data) % unit
         start = 0
         mismatches = 0
-        while start < len(data):
-            length = min(self.checksum_block, len(data) - start)
+        odd_kind: int | None = None
+        while start < whole:
+            length = min(self.checksum_block, whole - start)
+            length -= length % unit
             (chunk,) = self.core.checksum_chunks(address + start, length, length)
             try:
                 kind, value = self._exchange(chunk.steps, decode=lambda r: decode_checksum(r[0]))
@@ -740,19 +789,32 @@ class Master:
                 op = Operation(Command.BUILD_CHECKSUM, Scope.CHECKSUM, length=length)
                 if self.policy.decide(op, exc, 0) != Action.SHRINK:
                     raise
-                self.checksum_block = max_checksum_block(exc) or length
+                self.checksum_block = max(unit, max_checksum_block(exc) or length)
                 continue
-            expected = zlib.crc32(data[start : start + length])
             error: XcpVerifyError | None = None
-            if kind != ChecksumType.XCP_CRC_32:
+            if kind == ChecksumType.XCP_USER_DEFINED:
                 error = XcpVerifyError(
-                    f"slave builds checksum type 0x{kind:02X}, not XCP_CRC_32: cannot verify"
-                )
-            elif value != expected:
+                    "the slave builds XCP_USER_DEFINED checksums (its vendor's own function): "
+                    "fineseek cannot verify a transfer with them")
+            elif kind != self.checksum_type and self.checksum_type is not None and kind != odd_kind:
+                odd_kind = kind
                 error = XcpVerifyError(
-                    f"CRC-32 of 0x{address + start:08X}+{length}: slave 0x{value:08X}, "
-                    f"host 0x{expected:08X}"
-                )
+                    f"slave builds {checksum_name(kind)} checksums, not "
+                    f"{checksum_name(self.checksum_type)}")
+            else:
+                if kind != self.checksum_type:
+                    if self.checksum_type is not None:
+                        log.warning("slave builds %s checksums, not %s", checksum_name(kind),
+                                    checksum_name(self.checksum_type))
+                    self.checksum_type = ChecksumType(kind)
+                    if checksum.element_size(kind) > unit:
+                        return self._verify(address, data)   # whole words of the real size
+                odd_kind = None
+                expected = checksum.compute(kind, data[start : start + length])
+                if value != expected:
+                    error = XcpVerifyError(
+                        f"{checksum_name(kind)} of 0x{address + start:08X}+{length}: slave "
+                        f"0x{value:08X}, host 0x{expected:08X}")
             if error is not None:
                 op = Operation(Command.BUILD_CHECKSUM, Scope.VERIFY,
                                connected=self.core.connected)
@@ -765,6 +827,13 @@ class Master:
                 continue
             mismatches = 0
             start += length
+        if whole < len(data):
+            tail = self.upload(address + whole, len(data) - whole, verify=False)
+            if tail != data[whole:]:
+                self.stats["verify_failures"] += 1
+                raise XcpVerifyError(
+                    f"0x{address + whole:08X}+{len(data) - whole} reads back "
+                    f"{tail.hex()}, not {data[whole:].hex()}")
 
     def verified_upload(
         self, address: int, n: int, progress: Progress | None = None

@@ -346,11 +346,12 @@ class RetryPolicy:
         op : Operation
             The block (``packets``: how many packets it has).
         written : int
-            CRC-32 the slave reports for the block's range.
+            Checksum of the block's range as it is in flash (the slave's BUILD_CHECKSUM, of
+            the board's type, or the host's CRC-32 of the range read back).
         data : int
-            CRC-32 of the block's data.
+            The same checksum of the block's data.
         erased : int
-            CRC-32 of the range erased (all 0xFF).
+            The same checksum of the range erased (all 0xFF).
         attempt : int
             Repeats of this block already made.
 

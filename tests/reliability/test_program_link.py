@@ -5,9 +5,14 @@ campaign's link a bank ends holding exactly the image, or the master says why.""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import pytest
+
 from protocol import XcpError
-from protocol.constants import Command, Resource
+from protocol.constants import ChecksumType, Command, Resource
 from protocol.memory_map import BOARD_MAP
+from protocol.slave_core import XcpSlave
 
 from .campaigns import CAN_FAULTS, scaled_image
 from .faults import FAST_TIMEOUTS, Rig
@@ -42,6 +47,29 @@ def test_a_program_block_whose_answer_is_lost_is_found_in_flash_not_sent_again()
         dropped = _drop_first_answer(rig, Command.PROGRAM_NEXT)   # the block's answer
         master.program(BANK.address, data)                          # verified: no error
         assert dropped and bytes(rig.firmware._memory["FLASH_A"][:len(data)]) == data
+
+
+@pytest.mark.parametrize("kind", [ChecksumType.XCP_ADD_44, ChecksumType.XCP_CRC_16_CITT,
+                                  ChecksumType.XCP_ADD_11])
+@pytest.mark.parametrize("declared", [True, False])
+def test_a_lost_program_answer_is_judged_with_the_checksum_the_board_declares(kind, declared):
+    """A foreign board builds another checksum than CRC-32: the block's range is still judged
+    (by its BUILD_CHECKSUM where that tells written from erased, else read back), the block
+    is not sent again into programmed cells, and the bank holds exactly the data."""
+    with Rig("can", timeouts=FAST_TIMEOUTS) as rig:
+        rig.power.config = replace(rig.power.config, checksum_type=kind)
+        rig.power.slave = XcpSlave(rig.firmware, rig.power.config)
+        data = scaled_image(rig.firmware, 1.3)
+        master = rig.master
+        master.checksum_type = kind if declared else None   # from the board's A2L, or not
+        master.connect()
+        master.unlock(Resource.PGM)
+        master.program_start()
+        master.program_clear(BANK.address, BANK.size)
+        dropped = _drop_first_answer(rig, Command.PROGRAM_NEXT)
+        master.program(BANK.address, data)
+        assert dropped and bytes(rig.firmware._memory["FLASH_A"][:len(data)]) == data
+        assert master.checksum_type == kind
 
 
 def test_a_lost_unlock_answer_is_repeated_from_a_new_seed():
