@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import importlib
 import io
 import logging
@@ -206,7 +207,8 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, side: str = "bench") 
                        help="embedded board only: the file that keeps its flash banks and "
                             "boot record between commands (default: $FINESEEK_FLASH_FILE, "
                             "else embedded-board.flash in the user's state directory, "
-                            "~/.local/state/fineseek on Linux)")
+                            "~/.local/state/fineseek on Linux; :memory: for a flash erased "
+                            "at every start)")
         g.add_argument("--reset-flash", action="store_true",
                        help="embedded board only: erase its flash file first (a "
                             "factory-fresh board)")
@@ -220,27 +222,51 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, side: str = "bench") 
 #: the environment variable that names the embedded board's flash file
 FLASH_FILE_ENV = "FINESEEK_FLASH_FILE"
 
+#: ``--flash-file`` (or ``$FINESEEK_FLASH_FILE``) for a flash in memory, erased at every start
+#: (a factory-fresh board each time: what the campaign's drives run on)
+IN_MEMORY = ":memory:"
 
-def embedded_flash_file(path: str | None = None) -> Path:
+
+def embedded_flash_file(path: str | None = None, memory_map: Any = None) -> Path | None:
     """Where the embedded board keeps its flash: ``path``, else ``$FINESEEK_FLASH_FILE``, else
     ``embedded-board.flash`` in the user's state directory (platformdirs: on Linux
-    ``$XDG_STATE_HOME/fineseek``, by default ``~/.local/state/fineseek``).
+    ``$XDG_STATE_HOME/fineseek``, by default ``~/.local/state/fineseek``); None for
+    :data:`IN_MEMORY`. A board whose flash segments differ from fineseek's own (a foreign
+    board's A2L) gets a default file of its own there, ``embedded-board-<8 hex>.flash``
+    (a digest of its flash layout), so that emulating it does not make the own board's file
+    "another memory map's".
 
     Parameters
     ----------
     path : str, optional
         ``--flash-file``.
+    memory_map : protocol.memory_map.MemoryMap, optional
+        The layout the board serves (default: fineseek's own).
 
     Returns
     -------
-    Path
+    Path or None
     """
     chosen = path or os.environ.get(FLASH_FILE_ENV)
+    if chosen == IN_MEMORY:
+        return None
     if chosen:
         return Path(chosen).expanduser()
     import platformdirs
 
-    return Path(platformdirs.user_state_dir("fineseek")) / "embedded-board.flash"
+    from protocol.memory_map import BOARD_MAP
+
+    name = "embedded-board.flash"
+    if memory_map is not None and _flash_layout(memory_map) != _flash_layout(BOARD_MAP):
+        digest = hashlib.sha256(_flash_layout(memory_map).encode()).hexdigest()[:8]
+        name = f"embedded-board-{digest}.flash"
+    return Path(platformdirs.user_state_dir("fineseek")) / name
+
+
+def _flash_layout(memory_map: Any) -> str:
+    """What a flash file's header holds of ``memory_map``: its version and flash segments."""
+    return f"{memory_map.version}:" + ";".join(
+        f"{s.name}@{s.address:x}+{s.size:x}" for s in memory_map.segments if s.kind == "FLASH")
 
 
 @dataclass
@@ -602,7 +628,9 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             from emulator.firmware_flash import FlashFile, FlashFileBusy, FlashFileError
 
             scenario = load_scenario(getattr(args, "scenario", None))
-            flash_file = embedded_flash_file(getattr(args, "flash_file", None))
+            flash_file = embedded_flash_file(   # the layout the board serves (its A2L's)
+                getattr(args, "flash_file", None),
+                settings.a2l.memory_map if settings.a2l is not None else None)
             kind = "embedded"
             bitrate = settings.bitrate or EMULATED_BITRATE
             data_bitrate = (settings.data_bitrate or EMULATED_DATA_BITRATE) if fd else None
@@ -614,7 +642,8 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             stack.callback(master_bus.shutdown)
             ids = settings.ids
             try:
-                if getattr(args, "reset_flash", False) and FlashFile.remove(flash_file):
+                if (getattr(args, "reset_flash", False) and flash_file is not None
+                        and FlashFile.remove(flash_file)):
                     log.warning("embedded board: flash file %s erased (factory-fresh board)",
                                 flash_file)
                 board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
@@ -634,7 +663,7 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             transport = CanTransport(master_bus, ids, fd=fd, wire=wire)
             description = (f"embedded emulated board on a virtual CAN{' FD' if fd else ''} bus "
                            f"({'fast' if args.fast else 'realistic wire and physics timing'}; "
-                           f"flash in {flash_file})")
+                           f"flash in {flash_file or 'memory'})")
         if settings.a2l is not None:
             description += f", layout from {settings.a2l.path}"
         master = Master(transport, memory_map=memory_map, key_function=key_function,

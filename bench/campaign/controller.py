@@ -160,12 +160,14 @@ CAMPAIGN_T1_S = 30.0
 
 def embedded_args(scenario: str | Path | None = None) -> argparse.Namespace:
     """The link options of the embedded emulated board with ``--fast`` timing, the scenario
-    file ``scenario`` (None: the built-in drive) and the campaign's t1."""
-    from bench.connection import add_link_arguments
+    file ``scenario`` (None: the built-in drive), the campaign's t1 and a flash in memory
+    (each drive a factory-fresh board of its own: the user's flash file is one board's, and
+    the workers would contend for it)."""
+    from bench.connection import IN_MEMORY, add_link_arguments
 
     parser = argparse.ArgumentParser(add_help=False)
     add_link_arguments(parser)
-    argv = ["--fast", "--timeout", str(CAMPAIGN_T1_S)]
+    argv = ["--fast", "--timeout", str(CAMPAIGN_T1_S), "--flash-file", IN_MEMORY]
     argv += [] if scenario is None else ["--scenario", str(scenario)]
     return parser.parse_args(argv)
 

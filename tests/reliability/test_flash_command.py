@@ -106,3 +106,29 @@ def test_a_flash_file_that_is_not_one_is_a_usage_error(capsys, tmp_path):
     bogus.write_text("hello\n")
     code, _, err = run(capsys, "--state", "--flash-file", str(bogus))
     assert code == 2 and "not a fineseek flash file" in err and err.count("\n") == 1
+
+
+def test_where_the_embedded_board_keeps_its_flash(monkeypatch, tmp_path):
+    """The documented place, a file of its own for a foreign board's flash layout (its A2L),
+    and ``:memory:`` for a flash erased at every start (the campaign's drives)."""
+    from bench.connection import IN_MEMORY, embedded_flash_file
+    from protocol.a2l_import import read_board_a2l
+    from protocol.memory_map import BOARD_MAP
+
+    monkeypatch.delenv("FINESEEK_FLASH_FILE", raising=False)
+    monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path / "state"))
+    own = tmp_path / "state" / "fineseek" / "embedded-board.flash"
+    assert embedded_flash_file() == own == embedded_flash_file(None, BOARD_MAP)
+    foreign = embedded_flash_file(None, read_board_a2l("tests/data/foreign.a2l").memory_map)
+    assert foreign.parent == own.parent and foreign != own
+    assert embedded_flash_file(IN_MEMORY) is None
+    monkeypatch.setenv("FINESEEK_FLASH_FILE", IN_MEMORY)
+    assert embedded_flash_file() is None
+    assert embedded_flash_file(str(tmp_path / "x.flash")) == tmp_path / "x.flash"
+
+
+def test_a_flash_in_memory_is_a_factory_fresh_board_every_time(capsys, images):
+    code, _, _ = run(capsys, str(images["good"]), "--k-c", "1.6", "--flash-file", ":memory:")
+    assert code == 0
+    code, out, _ = run(capsys, "--state", "--json", "--flash-file", ":memory:")
+    assert code == 0 and json.loads(out)["boot_source"] == 3
