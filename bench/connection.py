@@ -552,11 +552,13 @@ def open_serial_line(url: str, baud: int, line: dict[str, Any], poll_s: float = 
 
 
 def refuse_embedded_only(args: argparse.Namespace) -> None:
-    """``--scenario``/``--fast`` with a hardware link: exit 2, one line (they would be
-    ignored)."""
+    """``--scenario``/``--fast``/``--flash-file``/``--reset-flash`` with a hardware link:
+    exit 2, one line (they would be ignored)."""
     hardware = args.can is not None or args.serial is not None
     given = [o for o, v in (("--scenario", getattr(args, "scenario", None)),
-                            ("--fast", getattr(args, "fast", False))) if v]
+                            ("--fast", getattr(args, "fast", False)),
+                            ("--flash-file", getattr(args, "flash_file", None)),
+                            ("--reset-flash", getattr(args, "reset_flash", False))) if v]
     if hardware and given:
         link = "--can" if args.can is not None else "--serial"
         raise UsageError(f"{' and '.join(given)} set up the embedded emulated board; with "
