@@ -248,3 +248,22 @@ def test_sigkill_at_random_points_of_the_programming_sequence(tmp_path):
     seen = [_kill_and_recover(tmp_path, *_ANCHORS[k % len(_ANCHORS)], seed=k)
             for k in range(8)]
     print("after the cut:", seen, file=sys.stderr)
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
+def test_emulate_json_says_where_the_flash_is_and_what_booted(tmp_path):
+    flash_file = tmp_path / "board.flash"
+    for expected_file in (None, str(flash_file)):
+        extra = ["--flash-file", str(flash_file)] if expected_file else []
+        proc = subprocess.Popen([*_fineseek(), "emulate", "--serial", "pty", "--fast", "--json",
+                                 *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            told = json.loads(proc.stdout.readline())
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+        assert proc.returncode == 0
+        assert told["flash_file"] == expected_file and told["booted"] == "FACTORY"
+        assert told["endpoint"].startswith("--serial ")
+    assert flash_file.exists()
