@@ -12,15 +12,17 @@ LSB). Internal signals are integers with ``signal_frac`` fractional bits, in v_m
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal as sig
 
 import boardspec
+import boardspec.controller
 from design.errors import DesignError
 
 log = logging.getLogger(__name__)
@@ -46,9 +48,10 @@ class BoardFormat(boardspec.BoardFormat):
 DEFAULT_BOARD = BoardFormat()
 
 
-@dataclass
-class QuantizedController:
-    """A controller in the board's integer format.
+class QuantizedController(boardspec.controller.FixedPointController):
+    """A controller in the board's integer format (the one model,
+    :class:`boardspec.controller.FixedPointController`) with what the design computes from
+    it, raising :class:`FixedPointError`.
 
     Attributes
     ----------
@@ -62,43 +65,7 @@ class QuantizedController:
         The board the integers are for.
     """
 
-    sections: np.ndarray
-    shifts: np.ndarray
-    gain: int
-    fmt: BoardFormat = field(default_factory=BoardFormat)
-
-    def __post_init__(self) -> None:
-        self.sections = np.asarray(self.sections, dtype=np.int64).reshape(-1, 5)
-        self.shifts = np.asarray(self.shifts, dtype=np.int64).reshape(-1)
-        self.gain = int(self.gain)
-        f = self.fmt
-        lo, hi = -(1 << (f.coef_bits - 1)), (1 << (f.coef_bits - 1)) - 1
-        if self.sections.shape[0] != self.shifts.shape[0]:
-            raise FixedPointError("sections and shifts differ in count")
-        if not 1 <= self.sections.shape[0] <= f.max_sections:
-            raise FixedPointError(
-                f"{self.sections.shape[0]} sections; the board runs 1..{f.max_sections}")
-        if self.sections.min() < lo or self.sections.max() > hi:
-            raise FixedPointError(f"a coefficient overflows the {f.coef_bits}-bit word")
-        if self.shifts.min() < f.shift_min or self.shifts.max() > f.shift_max:
-            raise FixedPointError(f"a section shift is outside {f.shift_min}..{f.shift_max}")
-        if not -(1 << 31) <= self.gain < (1 << 31):
-            raise FixedPointError("the gain register overflows its 32-bit word")
-
-    @property
-    def n_sections(self) -> int:
-        return int(self.sections.shape[0])
-
-    def sos_code(self) -> np.ndarray:
-        """Exact float SOS of ``C_code(z)`` (scipy layout), shifts and gain folded in."""
-        f = self.fmt
-        c = self.sections.astype(float) / f.one
-        sos = np.zeros((self.n_sections, 6))
-        sos[:, 0:3] = c[:, 0:3] * np.ldexp(1.0, self.shifts.astype(int))[:, None]
-        sos[:, 3] = 1.0
-        sos[:, 4:6] = c[:, 3:5]
-        sos[0, 0:3] *= self.gain / float(1 << f.gain_frac)
-        return sos
+    error = FixedPointError
 
     def sos_phys(self) -> np.ndarray:
         """Float SOS of ``C_phys(z)`` in V per m/s."""
@@ -140,6 +107,9 @@ class Realization:
         ``log2(gain_limit / |gain|)``.
     max_coef_error : float
         Largest absolute coefficient rounding error (after shifts), dimensionless.
+    pairing : str
+        How roots were grouped into sections: ``"nearest"`` (scipy's) or ``"separated"``
+        (:func:`separated_sos`).
     """
 
     controller: QuantizedController
@@ -150,6 +120,7 @@ class Realization:
     coef_margin_bits: float
     gain_margin_bits: float
     max_coef_error: float
+    pairing: str = "nearest"
 
     @property
     def margin_bits(self) -> float:
@@ -187,6 +158,50 @@ def _impulse_length(p: np.ndarray) -> int:
     if r == 0.0:
         return 16
     return int(min(2_000_000, max(64, np.ceil(np.log(1e-9) / np.log(r)))))
+
+
+def _root_groups(r: np.ndarray) -> list[np.ndarray]:
+    """Complex pairs as they are; the real roots nearest z = 1 each beside the farthest."""
+    tol = 1e-12
+    groups = [np.array([x, np.conj(x)]) for x in r if x.imag > tol * max(abs(x), 1.0)]
+    real = sorted((float(x.real) for x in r if abs(x.imag) <= tol * max(abs(x), 1.0)),
+                  key=lambda x: abs(1.0 - x))
+    while len(real) >= 2:
+        groups.append(np.array([real.pop(0), real.pop(-1)], dtype=complex))
+    if real:
+        groups.append(np.array(real, dtype=complex))
+    return groups
+
+
+def separated_sos(z: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Second-order sections (gain 1) in which no two real roots near z = 1 share a section.
+
+    scipy's nearest pairing puts a real pole beside the real pole nearest it; at 500 kHz two
+    poles within 1e-3 of z = 1 then share a section whose ``A(1) = (1 - p1)(1 - p2)`` is a few
+    coefficient LSBs, and rounding moves the section's low-frequency gain by percent. Here
+    the real poles (and the real zeros) are grouped nearest-to-1 with farthest-from-1, so
+    each near-1 root's section has ``A(1)`` of order ``(1 - p1)`` and rounding moves it by parts
+    per million; complex pairs stay together, and each group of zeros goes to the group of
+    poles it is nearest to (the groups nearest the unit circle served first).
+    """
+    pg, zg = _root_groups(np.asarray(p, dtype=complex)), _root_groups(np.asarray(z, dtype=complex))
+    while len(zg) < len(pg):
+        zg.append(np.zeros(0, dtype=complex))
+    order = sorted(range(len(pg)), key=lambda i: -float(np.max(np.abs(pg[i]))))
+    free = list(range(len(zg)))
+    rows = []
+    def dist(zeros: np.ndarray, poles: np.ndarray) -> float:
+        return float(np.min(np.abs(zeros[:, None] - poles[None, :]))) if zeros.size else math.inf
+
+    for i in order:
+        j = min(free, key=lambda j, i=i: dist(zg[j], pg[i]))
+        free.remove(j)
+        b = np.real(np.poly(zg[j])) if zg[j].size else np.array([1.0])
+        a = np.real(np.poly(pg[i]))
+        rows.append(np.concatenate([np.pad(b, (0, 3 - b.size)), np.pad(a, (0, 3 - a.size))]))
+    if free and any(zg[j].size for j in free):
+        raise FixedPointError("more zeros than poles: the controller is not proper")
+    return np.asarray(rows)
 
 
 def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_BOARD,
@@ -248,14 +263,19 @@ def realize(z: np.ndarray, p: np.ndarray, k: float, fmt: BoardFormat = DEFAULT_B
         raise FixedPointError(f"controller gain {k!r} is zero or not finite")
     n_imp = _impulse_length(p)
     k_code = k * fmt.code_per_phys
-    base = sig.zpk2sos(z, p, 1.0, pairing="nearest")
+    bases = {"nearest": sig.zpk2sos(z, p, 1.0, pairing="nearest")}
+    sep = separated_sos(z, p)
+    if sep.shape != bases["nearest"].shape or not np.allclose(sep, bases["nearest"]):
+        bases["separated"] = sep
     candidates, errors = [], []
-    for order in itertools.permutations(range(base.shape[0])):
-        try:
-            candidates.append(_realize_ordered(base[list(order)], k_code, fmt,
-                                               float(input_peak_lsb), n_imp))
-        except FixedPointError as exc:
-            errors.append(exc)
+    for pairing, base in bases.items():
+        for order in itertools.permutations(range(base.shape[0])):
+            try:
+                real = _realize_ordered(base[list(order)], k_code, fmt, float(input_peak_lsb),
+                                        n_imp)
+                candidates.append(dataclasses.replace(real, pairing=pairing))
+            except FixedPointError as exc:
+                errors.append(exc)
     if not candidates:
         raise errors[0]
     if len(candidates) > 1:
@@ -279,6 +299,12 @@ def _realize_ordered(sos: np.ndarray, k_code: float, fmt: BoardFormat, input_pea
         scaled[i, 0:3] *= prev / m
         prev = m
     register = k_code * peaks[-1]
+    if register < 0:
+        # a section with a zero outside the unit circle (harmless far above the crossover)
+        # turns the zpk gain negative: the sign goes into the first numerator, so the gain
+        # register stays positive, which the bench's interlock requires of every controller
+        scaled[0, 0:3] *= -1.0
+        register = -register
     # use the word's headroom: lift every section's signal by 2^h so that an error of
     # input_peak_lsb still fits (worst case, l1 gains) with one bit to spare
     _, l1 = _prefix_gains(scaled, n_imp)
