@@ -6,14 +6,16 @@ import pytest
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _session_embedded_flash(tmp_path_factory):
-    """Session-scoped fixtures (a shared ``fineseek run``) are set up before any test's own
-    fixtures: their embedded board keeps its flash in the session's temporary directory, a
-    factory-fresh file, never in the user's state directory."""
-    path = tmp_path_factory.mktemp("session-flash") / "embedded-board.flash"
+def _session_embedded_flash():
+    """Session-scoped fixtures (the shared ``fineseek run``, ``fineseek sweep``) are set up
+    before any test's own fixtures: their embedded board keeps its flash in memory
+    (``:memory:``), a factory-fresh board for each command as before the flash outlived the
+    process. A shared file would hand one fixture's flashed controller to the next (the
+    sweep would then identify the plant through the run's controller), and the user's state
+    directory is never touched."""
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FINESEEK_FLASH_FILE", str(path))
-        yield path
+        mp.setenv("FINESEEK_FLASH_FILE", ":memory:")
+        yield
 
 
 @pytest.fixture(autouse=True)
