@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import importlib
 import io
 import logging
+import os
 import uuid
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -200,6 +202,71 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, side: str = "bench") 
                        help=("embedded board only: " if side == "bench" else "")
                        + "no wire time and physics as fast as it runs (default: realistic "
                          "wire and physics timing)")
+    if side == "bench":
+        g.add_argument("--flash-file", metavar="PATH", default=None,
+                       help="embedded board only: the file that keeps its flash banks and "
+                            "boot record between commands (default: $FINESEEK_FLASH_FILE, "
+                            "else embedded-board.flash in the user's state directory, "
+                            "~/.local/state/fineseek on Linux; :memory: for a flash erased "
+                            "at every start)")
+        g.add_argument("--reset-flash", action="store_true",
+                       help="embedded board only: erase its flash file first (a "
+                            "factory-fresh board)")
+    elif side == "board":
+        g.add_argument("--flash-file", metavar="PATH", default=None,
+                       help="keep the flash banks and the boot record in this file (created "
+                            "erased if missing) so that they outlive the process; default: "
+                            "flash in memory, erased at every start")
+
+
+#: the environment variable that names the embedded board's flash file
+FLASH_FILE_ENV = "FINESEEK_FLASH_FILE"
+
+#: ``--flash-file`` (or ``$FINESEEK_FLASH_FILE``) for a flash in memory, erased at every start
+#: (a factory-fresh board each time: what the campaign's drives run on)
+IN_MEMORY = ":memory:"
+
+
+def embedded_flash_file(path: str | None = None, memory_map: Any = None) -> Path | None:
+    """Where the embedded board keeps its flash: ``path``, else ``$FINESEEK_FLASH_FILE``, else
+    ``embedded-board.flash`` in the user's state directory (platformdirs: on Linux
+    ``$XDG_STATE_HOME/fineseek``, by default ``~/.local/state/fineseek``); None for
+    :data:`IN_MEMORY`. A board whose flash segments differ from fineseek's own (a foreign
+    board's A2L) gets a default file of its own there, ``embedded-board-<8 hex>.flash``
+    (a digest of its flash layout), so that emulating it does not make the own board's file
+    "another memory map's".
+
+    Parameters
+    ----------
+    path : str, optional
+        ``--flash-file``.
+    memory_map : protocol.memory_map.MemoryMap, optional
+        The layout the board serves (default: fineseek's own).
+
+    Returns
+    -------
+    Path or None
+    """
+    chosen = path or os.environ.get(FLASH_FILE_ENV)
+    if chosen == IN_MEMORY:
+        return None
+    if chosen:
+        return Path(chosen).expanduser()
+    import platformdirs
+
+    from protocol.memory_map import BOARD_MAP
+
+    name = "embedded-board.flash"
+    if memory_map is not None and _flash_layout(memory_map) != _flash_layout(BOARD_MAP):
+        digest = hashlib.sha256(_flash_layout(memory_map).encode()).hexdigest()[:8]
+        name = f"embedded-board-{digest}.flash"
+    return Path(platformdirs.user_state_dir("fineseek")) / name
+
+
+def _flash_layout(memory_map: Any) -> str:
+    """What a flash file's header holds of ``memory_map``: its version and flash segments."""
+    return f"{memory_map.version}:" + ";".join(
+        f"{s.name}@{s.address:x}+{s.size:x}" for s in memory_map.segments if s.kind == "FLASH")
 
 
 @dataclass
@@ -485,11 +552,13 @@ def open_serial_line(url: str, baud: int, line: dict[str, Any], poll_s: float = 
 
 
 def refuse_embedded_only(args: argparse.Namespace) -> None:
-    """``--scenario``/``--fast`` with a hardware link: exit 2, one line (they would be
-    ignored)."""
+    """``--scenario``/``--fast``/``--flash-file``/``--reset-flash`` with a hardware link:
+    exit 2, one line (they would be ignored)."""
     hardware = args.can is not None or args.serial is not None
     given = [o for o, v in (("--scenario", getattr(args, "scenario", None)),
-                            ("--fast", getattr(args, "fast", False))) if v]
+                            ("--fast", getattr(args, "fast", False)),
+                            ("--flash-file", getattr(args, "flash_file", None)),
+                            ("--reset-flash", getattr(args, "reset_flash", False))) if v]
     if hardware and given:
         link = "--can" if args.can is not None else "--serial"
         raise UsageError(f"{' and '.join(given)} set up the embedded emulated board; with "
@@ -558,8 +627,12 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             transport = CanTransport(bus, settings.ids, fd=fd)
         else:
             from emulator.board import serve_can_board
+            from emulator.firmware_flash import FlashFile, FlashFileBusy, FlashFileError
 
             scenario = load_scenario(getattr(args, "scenario", None))
+            flash_file = embedded_flash_file(   # the layout the board serves (its A2L's)
+                getattr(args, "flash_file", None),
+                settings.a2l.memory_map if settings.a2l is not None else None)
             kind = "embedded"
             bitrate = settings.bitrate or EMULATED_BITRATE
             data_bitrate = (settings.data_bitrate or EMULATED_DATA_BITRATE) if fd else None
@@ -570,17 +643,29 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             master_bus = can.Bus(interface="virtual", channel=channel)
             stack.callback(master_bus.shutdown)
             ids = settings.ids
-            board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
-                                    realtime=realtime, bitrate=bitrate,
-                                    data_bitrate=data_bitrate, endpoint=f"virtual:{channel}",
-                                    a2l=settings.a2l, key_function=key_function)
+            try:
+                if (getattr(args, "reset_flash", False) and flash_file is not None
+                        and FlashFile.remove(flash_file)):
+                    log.warning("embedded board: flash file %s erased (factory-fresh board)",
+                                flash_file)
+                board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
+                                        realtime=realtime, bitrate=bitrate,
+                                        data_bitrate=data_bitrate,
+                                        endpoint=f"virtual:{channel}", a2l=settings.a2l,
+                                        key_function=key_function, flash_file=flash_file)
+            except FlashFileBusy as exc:
+                raise LinkError(f"embedded board: {exc}") from None
+            except FlashFileError as exc:
+                raise UsageError(f"embedded board: {exc} (--flash-file, --reset-flash)") \
+                    from None
             stack.callback(board.stop)
             wire = (WireTimeModel(kind="canfd" if fd else "can", bitrate=bitrate,
                                   data_bitrate=data_bitrate, extended_id=ids.extended)
                     if realtime else None)
             transport = CanTransport(master_bus, ids, fd=fd, wire=wire)
             description = (f"embedded emulated board on a virtual CAN{' FD' if fd else ''} bus "
-                           f"({'fast' if args.fast else 'realistic wire and physics timing'})")
+                           f"({'fast' if args.fast else 'realistic wire and physics timing'}; "
+                           f"flash in {flash_file or 'memory'})")
         if settings.a2l is not None:
             description += f", layout from {settings.a2l.path}"
         master = Master(transport, memory_map=memory_map, key_function=key_function,

@@ -39,7 +39,8 @@ import zlib
 from protocol.constants import ChecksumType
 from protocol.errors import XcpArgumentError
 
-__all__ = ["NAMES", "compute", "element_size", "parse_type", "checksum_name", "TYPES"]
+__all__ = ["NAMES", "compute", "element_size", "result_bits", "parse_type", "checksum_name",
+           "TYPES"]
 
 #: every computable type (all but XCP_USER_DEFINED)
 TYPES: tuple[ChecksumType, ...] = tuple(t for t in ChecksumType
@@ -126,6 +127,14 @@ def element_size(kind: int) -> int:
     """Bytes per summed element of ``kind``: 2 or 4 for the word sums, else 1 (any block
     size is valid)."""
     return _ADD.get(ChecksumType(kind), (1, 0))[0]
+
+
+def result_bits(kind: int) -> int:
+    """Bits of the value ``kind`` builds: 8, 16 or 32 (how likely two blocks share it)."""
+    kind = ChecksumType(kind)
+    if kind in _ADD:
+        return _ADD[kind][1]
+    return 32 if kind in (ChecksumType.XCP_CRC_32, ChecksumType.XCP_USER_DEFINED) else 16
 
 
 def compute(kind: int, data: bytes, byteorder: str = "little") -> int:

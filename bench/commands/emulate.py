@@ -4,6 +4,10 @@ line, until SIGINT or SIGTERM.
 The first line on stdout is ``endpoint: ...``: the bench arguments that reach the board
 (``--can INTERFACE:CHANNEL [--fd]`` or ``--serial PATH``, with the ``--a2l`` and
 ``--key-library`` it serves); with ``--json`` it is a JSON object whose ``endpoint`` says it.
+
+``--flash-file PATH`` keeps the board's flash banks and boot record in a file: the board boots
+what it holds, every erase and program reaches it at once, and a process killed in the middle
+of a flash (SIGKILL) leaves it as a power cut leaves a real board's flash.
 """
 
 from __future__ import annotations
@@ -62,7 +66,7 @@ def _start(args: argparse.Namespace, scenario, settings: LinkSettings):
 
     realtime = not args.fast
     common = dict(scenario=scenario, realtime=realtime, a2l=settings.a2l,
-                  key_function=settings.key_function)
+                  key_function=settings.key_function, flash_file=args.flash_file)
     if args.can is not None:
         bus = open_can_from_args(args, settings)
         endpoint = _endpoint(args, f"--can {args.can}")
@@ -118,21 +122,36 @@ def run(args: argparse.Namespace) -> int:
         log.info("signal %d: stopping the board", signum)
         stop.set()
 
+    from emulator.firmware_flash import FlashFileBusy
+
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    board, endpoint, closers = _start(args, scenario, settings)
+    try:
+        board, endpoint, closers = _start(args, scenario, settings)
+    except FlashFileBusy as exc:          # another board runs on that flash: exit 3
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        raise LinkError(str(exc)) from None
+    except BaseException:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        raise
     try:
         ident = board.firmware.identification(0).decode()
+        kept = board.firmware.flash_file
+        booted = board.firmware.boot_source.name
         if getattr(args, "json", False):
             import json
 
             print(json.dumps({"endpoint": endpoint, "board": ident, "fast": bool(args.fast),
                               "a2l": None if settings.a2l is None else str(settings.a2l.path),
                               "checksum": (settings.a2l.checksum_type.name if settings.a2l
-                                           else "XCP_CRC_32")}), flush=True)
+                                           else "XCP_CRC_32"),
+                              "flash_file": kept, "booted": booted}), flush=True)
         else:
             print(f"endpoint: {endpoint}", flush=True)
             print(f"board: {ident} ({'fast' if args.fast else 'realtime'}"
-                  + (f"; {settings.a2l.describe()}" if settings.a2l else "") + ")",
+                  + (f"; {settings.a2l.describe()}" if settings.a2l else "")
+                  + f"; flash {'in ' + kept if kept else 'in memory'}; booted {booted})",
                   file=sys.stderr, flush=True)
         while not stop.wait(0.2):
             if not board.running:

@@ -38,6 +38,7 @@ class Trial:
     outcome: str
     detail: str = ""
     injected: dict[str, int] = field(default_factory=dict)
+    resumes: int = 0          # faults the flash procedure resumed after
 
 
 def scaled_image(firmware, factor: float) -> bytes:
@@ -107,7 +108,7 @@ def flash_trial(transport: str, seed: int) -> Trial:
             if not (result.verified and ref[:len(new)] == new and src == result.bank):
                 return Trial("silent", "flash reported success but the board runs something "
                              "else", injected)
-            return Trial("ok", "", injected)
+            return Trial("ok", "", injected, len(result.recoveries))
         return Trial("error" if error else "silent", error, injected)
 
 
@@ -144,6 +145,11 @@ def pgm_commands(transport: str) -> list[int]:
     start = seen.index(Command.GET_SEED)
     end = seen.index(Command.PROGRAM_RESET, start)
     return seen[start:end + 1]
+
+
+class CutNotReached(AssertionError):
+    """The interrupted flash ended before the planned cut point (e.g. it gave up early on a
+    loaded host): the trial says nothing about the board, and may be run again."""
 
 
 @dataclass
@@ -190,7 +196,8 @@ def power_cut_trial(transport: str, index: int, how: str = "after") -> CutOutcom
             error = f"{type(exc).__name__}: {exc}"
         rig.power.disarm()
         rig.master.timeouts = Timeouts()
-        assert rig.power.cuts == 1, f"cut point {index} never reached"
+        if rig.power.cuts != 1:
+            raise CutNotReached(f"cut point {index} never reached ({error or 'no error'})")
         # the board boots a CRC-valid controller, the old or the new one
         src, ref = running_image(rig.firmware)
         assert src in BANKS, f"{counting['where']}: booted {ControllerSource(src).name}"
