@@ -306,6 +306,45 @@ class BoardClient:
         self.master.write("mode", int(Mode.IDLE))
 
     # -- captures --------------------------------------------------------------------------
+    def _write_setup(self, writes: dict[str, Any], attempts: int = 3) -> None:
+        """Write setup registers and prove that they, and the registers right after each,
+        hold what they should.
+
+        XCP on CAN has no sequence counter: a duplicated DOWNLOAD frame is executed twice,
+        the second time at the address the first left the MTA at, so it writes the same
+        bytes into the next register (seen in the fault campaign: ``seek_tracks`` 200 copied
+        into ``seek_peak_velocity``). Each write's own checksum cannot see that. The
+        writable registers a repeated write would land on are read before, every register
+        is read back after, and whatever differs is written again.
+
+        Raises
+        ------
+        LinkError
+            The registers still differ after ``attempts`` rounds.
+        """
+        m, mm = self.master, self.memory_map
+        watch = {}
+        for name in writes:
+            it = mm.item(name)
+            watch[name] = it
+            for nb in mm.items_in(it.end, it.size):
+                if nb.access == "RW" and nb.name not in writes:
+                    watch[nb.name] = nb
+        want = {n: (it.encode(writes[n]) if n in writes else m.upload(it.address, it.size))
+                for n, it in watch.items()}
+        for name, value in writes.items():
+            m.write(name, value)
+        for _ in range(attempts):
+            bad = [n for n, it in watch.items() if m.upload(it.address, it.size) != want[n]]
+            if not bad:
+                return
+            log.warning("capture setup: %s did not hold what was written (a repeated frame?); "
+                        "writing again", ", ".join(bad))
+            for n in bad:
+                m.download(watch[n].address, want[n])
+        raise LinkError(f"capture setup: {', '.join(bad)} do not hold what was written after "
+                        f"{attempts} attempts")
+
     def capture(self, mode: str, samples: int, *, decimation: int = 1,
                 channels: tuple[str, ...] = ("vm", "uf"), delay_ticks: int = 0,
                 rpm: float | None = None, disk: int | None = None,
@@ -376,8 +415,7 @@ class BoardClient:
             mask |= int(Channel[c.upper()])
         writes.update(capture_channels=mask, capture_decimation=int(decimation),
                       capture_samples=int(samples), capture_delay=int(delay_ticks))
-        for name, value in writes.items():
-            m.write(name, value)
+        self._write_setup(writes)
         count0 = int(self.read_volatile("capture_count"))
         m.write("capture_control", int(Control.START))
         board_s = (delay_ticks + samples * decimation) / ident.loop_rate_hz

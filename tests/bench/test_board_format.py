@@ -67,3 +67,30 @@ def test_the_flash_procedure_reads_the_identification_once_per_connection():
         board.running_controller()
         assert result.verified
         assert reads.count("id_board") == 1 and reads.count("id_loop_rate") == 1
+
+
+def test_a_repeated_setup_write_into_the_next_register_is_caught_and_undone():
+    # XCP on CAN has no sequence counter: a duplicated DOWNLOAD runs again at the MTA the
+    # first one left, writing the same bytes into the next register (the fault campaign saw
+    # seek_tracks = 200 land in seek_peak_velocity, which the board then refused)
+    with Rig("can") as rig:
+        rig.master.connect()
+        mm = rig.master.memory_map
+        tracks = mm.item("seek_tracks")
+        after = mm.items_in(tracks.end, tracks.size)
+        assert after and after[0].access == "RW"
+        inner = rig.master.write
+        repeated = []
+
+        def duplicating(name, value, *a, **kw):
+            inner(name, value, *a, **kw)
+            if name == "seek_tracks" and not repeated:      # the frame runs a second time
+                repeated.append(name)
+                rig.master.download(tracks.end, tracks.encode(value), verify=False)
+
+        rig.master.write = duplicating
+        board = BoardClient(rig.master)
+        before = rig.master.read(after[0].name)
+        cap = board.capture("seek", 2000, seek_tracks=200)
+        assert repeated and cap.settings["seek_tracks"] == 200
+        assert rig.master.read(after[0].name) == pytest.approx(before)
