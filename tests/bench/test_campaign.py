@@ -280,7 +280,10 @@ def test_ctrl_c_leaves_complete_rows_and_exits_130(tmp_path, design):
         [*fineseek_exe(), "campaign", "--population", str(small(tmp_path, drives=drives)),
          "--design", str(design), "--workers", "2", "--checkpoint", "1", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        # as from a terminal: a test run started in the background (`pytest &`) ignores
+        # SIGINT, and a child inherits that and keeps running through the Ctrl-C
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while not (out / "drives.parquet").exists():
