@@ -306,7 +306,7 @@ class BoardClient:
         self.master.write("mode", int(Mode.IDLE))
 
     # -- captures --------------------------------------------------------------------------
-    def _write_setup(self, writes: dict[str, Any], attempts: int = 3) -> None:
+    def write_setup(self, writes: dict[str, Any], attempts: int = 3) -> None:
         """Write setup registers and prove that they, and the registers right after each,
         hold what they should.
 
@@ -415,7 +415,7 @@ class BoardClient:
             mask |= int(Channel[c.upper()])
         writes.update(capture_channels=mask, capture_decimation=int(decimation),
                       capture_samples=int(samples), capture_delay=int(delay_ticks))
-        self._write_setup(writes)
+        self.write_setup(writes)
         count0 = int(self.read_volatile("capture_count"))
         m.write("capture_control", int(Control.START))
         board_s = (delay_ticks + samples * decimation) / ident.loop_rate_hz

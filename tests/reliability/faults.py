@@ -26,6 +26,7 @@ from collections.abc import Callable
 import can
 import numpy as np
 
+from bench.board_client import BoardClient
 from bench.flashing import SeekVerdict
 from emulator.board import slave_config
 from emulator.firmware import Firmware
@@ -299,13 +300,11 @@ def wait_capture(master: Master, timeout_s: float = 30.0) -> int:
 
 def capture(master: Master, mode: Mode, samples: int, channels: int, decimation: int = 1,
             **registers: float) -> np.ndarray:
-    """Run a capture and return the codes, shape (channels, samples)."""
-    for name, value in registers.items():
-        master.write(name, value)
-    master.write("mode", mode)
-    master.write("capture_channels", channels)
-    master.write("capture_decimation", decimation)
-    master.write("capture_samples", samples)
+    """Run a capture and return the codes, shape (channels, samples); the setup goes through
+    the bench's own guarded write (a duplicated CAN frame lands one register further)."""
+    BoardClient(master).write_setup({**registers, "mode": mode, "capture_channels": channels,
+                                     "capture_decimation": decimation,
+                                     "capture_samples": samples})
     # START is a command, not a value: a verify-and-repeat could start a second capture
     master.write("capture_control", 1, verify=False)
     status = wait_capture(master)
