@@ -23,6 +23,9 @@ if TYPE_CHECKING:  # numpy is imported by the commands that need it, not by `--h
 
 log = logging.getLogger(__name__)
 
+#: Registers whose writes are commands (START), not values: never read back and rewritten.
+COMMAND_REGISTERS = frozenset({"capture_control"})
+
 Progress = Callable[[int, int], None]
 
 
@@ -328,7 +331,9 @@ class BoardClient:
             it = mm.item(name)
             watch[name] = it
             for nb in mm.items_in(it.end, it.size):
-                if nb.access == "RW" and nb.name not in writes:
+                # a command register is never written back: its next write is the command
+                if nb.access == "RW" and nb.name not in writes and \
+                        nb.name not in COMMAND_REGISTERS:
                     watch[nb.name] = nb
         want = {n: (it.encode(writes[n]) if n in writes else m.upload(it.address, it.size))
                 for n, it in watch.items()}
