@@ -353,15 +353,14 @@ def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZE
         return controller
 
     def realify(r: np.ndarray) -> np.ndarray:
-        out = [x for x in r if not near_real(np.array([x]))[0]
-               and not near_real(np.array([np.conj(x)]))[0]]
-        for x in r[near_real(r)]:
-            out += [-abs(x) * REAL_PAIR_SPREAD, -abs(x) / REAL_PAIR_SPREAD]
-        return np.asarray(out, dtype=complex)
+        w = np.abs(r[near_real(r)])            # one member of each pair, its natural frequency
+        keep = r[~(near_real(r) | near_real(np.conj(r)))]
+        return np.concatenate([keep, -w * REAL_PAIR_SPREAD, -w / REAL_PAIR_SPREAD]
+                              ).astype(complex)
 
     new_p, new_z = realify(poles), realify(zeros)
     # the zpk gain, read at a frequency away from every root (the geometric mean of their
-    # magnitudes); kept, it keeps the DC value, as (s + w)^2 has the constant term w^2
+    # magnitudes); kept, it keeps the DC value, as (s + w r)(s + w / r) has the constant w^2
     s0 = 1j * float(np.exp(np.mean(np.log(np.abs(np.concatenate([poles, zeros]))
                                           + 1e-300))))
     h0 = complex(np.squeeze(controller(s0)))
