@@ -1,5 +1,6 @@
 """The board link every bench command shares: CAN (python-can, any interface), SxI (pyserial,
-any URL) or, when neither is named, the embedded emulated board on a private virtual bus.
+any URL) or, when neither is named, the embedded emulated board on a private in-process bus
+(:func:`protocol.can_pair.can_bus_pair`).
 
 The three paths end in the same object, a connected :class:`protocol.Master` on the board's
 memory map; nothing after :func:`open_link` knows which one it is. The embedded board is
@@ -120,7 +121,7 @@ def add_link_arguments(parser: argparse.ArgumentParser, *, side: str = "bench") 
     if side == "bench":
         g = parser.add_argument_group(
             "board link", "Name a CAN adapter or a serial line; with neither, the embedded "
-            "emulated board is used (over a private virtual CAN bus). An A2L file (--a2l) "
+            "emulated board is used (over a private in-process CAN bus). An A2L file (--a2l) "
             "sets the board's layout and link; options given here override it.")
     elif side == "board":
         g = parser.add_argument_group(
@@ -590,9 +591,8 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
     LinkError
         The adapter cannot be opened or the board does not answer CONNECT (exit 3).
     """
-    import can
-
     from protocol import Master, XcpError
+    from protocol.can_pair import can_bus_pair
     from protocol.can_transport import CanTransport
     from protocol.sxi import SerialTransport
     from protocol.wire_time import WireTimeModel
@@ -638,9 +638,8 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
             data_bitrate = (settings.data_bitrate or EMULATED_DATA_BITRATE) if fd else None
             realtime = not args.fast
             channel = f"fineseek-{uuid.uuid4().hex[:12]}"
-            board_bus = can.Bus(interface="virtual", channel=channel)
+            board_bus, master_bus = can_bus_pair(channel, fd=fd)
             stack.callback(board_bus.shutdown)
-            master_bus = can.Bus(interface="virtual", channel=channel)
             stack.callback(master_bus.shutdown)
             ids = settings.ids
             try:
@@ -651,7 +650,7 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
                 board = serve_can_board(board_bus, scenario=scenario, fd=fd, ids=ids,
                                         realtime=realtime, bitrate=bitrate,
                                         data_bitrate=data_bitrate,
-                                        endpoint=f"virtual:{channel}", a2l=settings.a2l,
+                                        endpoint=f"embedded:{channel}", a2l=settings.a2l,
                                         key_function=key_function, flash_file=flash_file)
             except FlashFileBusy as exc:
                 raise LinkError(f"embedded board: {exc}") from None
@@ -663,7 +662,8 @@ def open_link(args: argparse.Namespace) -> Iterator[Link]:
                                   data_bitrate=data_bitrate, extended_id=ids.extended)
                     if realtime else None)
             transport = CanTransport(master_bus, ids, fd=fd, wire=wire)
-            description = (f"embedded emulated board on a virtual CAN{' FD' if fd else ''} bus "
+            description = (f"embedded emulated board on an in-process CAN{' FD' if fd else ''} "
+                           "bus "
                            f"({'fast' if args.fast else 'realistic wire and physics timing'}; "
                            f"flash in {flash_file or 'memory'})")
         if settings.a2l is not None:

@@ -82,3 +82,14 @@ def test_virtual_across_processes_refused(capsys, tmp_path, argv):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "virtual bus lives inside one process" in err
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_the_embedded_board_is_reached_over_the_in_process_bus_pair(fd):
+    args = build_parser().parse_args(["info", "--fast", "--flash-file", ":memory:"]
+                                     + (["--fd"] if fd else []))
+    with connection.open_link(args) as link:
+        bus = link.master.transport.bus
+        assert type(bus).__name__ == "CanPairBus" and "in-process CAN" in link.description
+        assert bus.protocol == (can.CanProtocol.CAN_FD if fd else can.CanProtocol.CAN_20)
+        assert link.master.upload(0x0010_0000, 4096) == bytes(4096)  # a fresh capture buffer

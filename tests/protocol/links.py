@@ -16,6 +16,7 @@ from contextlib import contextmanager
 
 import can
 
+from protocol.can_pair import can_bus_pair
 from protocol.can_transport import CanIds, CanTransport
 from protocol.slave_core import SlaveConfig, XcpSlave
 from protocol.sxi import SerialTransport, SxiFraming
@@ -111,11 +112,16 @@ class FaultyTransport:
 
 @contextmanager
 def can_link(backend, fd: bool = False, wire: WireTimeModel | None = None, config=None,
-             slave_wrapper=None, master_wrapper=None, extended: bool = False):
-    """Yield (master transport, slave) on a private virtual bus."""
+             slave_wrapper=None, master_wrapper=None, extended: bool = False,
+             pair: bool = False):
+    """Yield (master transport, slave) on a private virtual bus (python-can's ``virtual``
+    interface, or with ``pair`` the embedded board's in-process bus pair)."""
     channel = f"xcp-test-{next(_channels)}-{time.monotonic_ns()}"
-    master_bus = can.Bus(interface="virtual", channel=channel, fd=fd)
-    slave_bus = can.Bus(interface="virtual", channel=channel, fd=fd)
+    if pair:
+        master_bus, slave_bus = can_bus_pair(channel, fd=fd)
+    else:
+        master_bus = can.Bus(interface="virtual", channel=channel, fd=fd)
+        slave_bus = can.Bus(interface="virtual", channel=channel, fd=fd)
     pacer = WirePacer() if wire is not None else None
     ids = CanIds(0x18DA00F1, 0x18DAF100, True) if extended else CanIds()
     config = config or SlaveConfig(max_cto=64 if fd else 8, max_dto=64 if fd else 8)

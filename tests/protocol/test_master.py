@@ -1,4 +1,5 @@
-"""The Master against the slave core over python-can's virtual bus and a serial line."""
+"""The Master against the slave core over python-can's virtual bus, the embedded board's
+in-process bus pair and a serial line."""
 
 import os
 import zlib
@@ -34,6 +35,8 @@ LINKS = {
     "can": lambda board, **kw: can_link(board, **kw),
     "can-29bit": lambda board, **kw: can_link(board, extended=True, **kw),
     "canfd": lambda board, **kw: can_link(board, fd=True, **kw),
+    "can-pair": lambda board, **kw: can_link(board, pair=True, **kw),
+    "canfd-pair": lambda board, **kw: can_link(board, fd=True, pair=True, **kw),
     "sxi": lambda board, **kw: serial_link(board, **kw),
 }
 
