@@ -50,7 +50,8 @@ def _sweep(fast: bool, fd: bool, settings, cfg, scenario: str | None):
 
     link_args = argparse.ArgumentParser()
     add_link_arguments(link_args)
-    ns = link_args.parse_args((["--fast"] if fast else []) + (["--fd"] if fd else [])
+    ns = link_args.parse_args(["--flash-file", ":memory:"]    # a factory-fresh board
+                              + (["--fast"] if fast else []) + (["--fd"] if fd else [])
                               + (["--scenario", scenario] if scenario else []))
     t0 = time.perf_counter()
     with open_link(ns) as link:
