@@ -117,6 +117,11 @@ class CanTransport:
         bus.set_filters(theirs + [ours] if ours not in theirs else theirs)
         self.frames_sent = 0
         self.frames_received = 0
+        # the padding after a packet of each length (the frame's data length minus the packet)
+        pad = bytes([pad_byte])
+        self._padding = [b""] + [
+            pad * ((8 if (not fd and pad_to_max) else can_dlc_length(n, fd)) - n)
+            for n in range(1, self.max_packet + 1)]
 
     def _frame_payload(self, packet: bytes) -> bytes:
         if not packet or len(packet) > self.max_packet:
@@ -124,8 +129,7 @@ class CanTransport:
                 f"XCP packet of {len(packet)} bytes does not fit one "
                 f"{'CAN FD' if self.fd else 'classic CAN'} frame (1..{self.max_packet})"
             )
-        length = 8 if (not self.fd and self.pad_to_max) else can_dlc_length(len(packet), self.fd)
-        return bytes(packet) + bytes([self.pad_byte]) * (length - len(packet))
+        return bytes(packet) + self._padding[len(packet)]
 
     def send(self, packet: bytes) -> None:
         """Send one XCP packet as one frame (after its wire time, when modelled)."""
@@ -155,6 +159,9 @@ class CanTransport:
     def receive(self, timeout: float) -> bytes | None:
         """Return the next XCP packet (padding included) or None after ``timeout`` s."""
         deadline = time.monotonic() + max(0.0, timeout)
+        packet = self._accept(self.bus.recv(timeout=max(0.0, timeout)))
+        if packet is not None:     # the common case: the first frame is ours
+            return packet
         while True:
             remaining = deadline - time.monotonic()
             packet = self._accept(self.bus.recv(timeout=max(0.0, remaining)))

@@ -37,6 +37,7 @@ from protocol import checksum
 from protocol.checksum import checksum_name
 from protocol.constants import (
     PID_ERROR,
+    PID_RESPONSE,
     CalPageMode,
     ChecksumType,
     Command,
@@ -245,7 +246,7 @@ class Master:
                 )
             if not packet:
                 continue  # not an XCP packet (an empty frame)
-            if is_async(packet):
+            if packet[0] != PID_RESPONSE and is_async(packet):   # (cheap test first)
                 log.info("slave event/service packet %s", packet.hex(" "))
                 continue
             if debug:

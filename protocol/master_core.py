@@ -26,7 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
-from protocol.constants import Command, ErrorCode
+from protocol.constants import PID_RESPONSE, Command, ErrorCode
 from protocol.errors import (
     XcpArgumentError,
     XcpError,
@@ -552,8 +552,10 @@ class MasterCore:
         command = chunk.steps[-1].command
         for packet in responses:
             want = min(room, chunk.length - len(data))
-            payload = response_payload(packet, command, want)
-            data += payload[:want]
+            if packet and packet[0] == PID_RESPONSE and len(packet) > want:   # per packet
+                data += packet[1 : want + 1]
+            else:
+                data += response_payload(packet, command, want)[:want]   # raises
         if len(data) != chunk.length:
             raise XcpPacketError(f"{command.name} returned {len(data)} of {chunk.length} bytes")
         return bytes(data)

@@ -103,7 +103,7 @@ class Layout:
     """
 
     __slots__ = ("name", "first", "fields", "data", "size", "command", "_struct", "_ranges",
-                 "_defaults", "_tuple")
+                 "_defaults", "_tuple", "_head")
 
     def __init__(self, name: str, first: int, fmt: str = "", fields: str = "", *,
                  data: bool = False, defaults: dict[str, int] | None = None,
@@ -122,6 +122,7 @@ class Layout:
         self._defaults = dict(defaults or {})
         self._tuple = namedtuple(name.replace(" ", "_"),  # type: ignore[misc]
                                  self.fields + (("data",) if data else ()))
+        self._head = bytes([self.first])   # a layout of the first byte and data alone
 
     def __repr__(self) -> str:
         return f"Layout({self.name!r}, {self.size} bytes: {' '.join(self.fields) or '-'})"
@@ -134,6 +135,8 @@ class Layout:
         XcpArgumentError
             A field is missing, unknown, not an integer or outside its width (naming it).
         """
+        if not values and not self.fields and self.data:
+            return self._head + bytes(data)   # PID + data (an UPLOAD response): per packet
         unknown = set(values) - set(self.fields)
         if unknown:
             raise XcpArgumentError(f"{self.name} has no field {sorted(unknown)[0]}")
