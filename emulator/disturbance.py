@@ -66,16 +66,26 @@ def disk_harmonics(scenario: Scenario, disk: int = 0, rpm: float | None = None) 
     d = scenario.disk
     rpm = d.rpm if rpm is None else float(rpm)
     nominal = np.asarray(d.harmonics_mm_s, dtype=float) * 1e-3
-    rng = np.random.default_rng([d.seed, disk])
     n = nominal.size
-    spread = np.maximum(1.0 + d.variation * rng.standard_normal(n), 0.0)
-    phase = rng.uniform(0.0, 2.0 * np.pi, n)
+    spread, phase = _disk_draw(int(d.seed), int(disk), n, float(d.variation))
     return DiskHarmonics(
         order=np.arange(1, n + 1),
         amplitude_m_s=nominal * spread * (rpm / d.reference_rpm),
-        phase_rad=phase,
+        phase_rad=phase.copy(),
         rotation_hz=rpm / 60.0,
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _disk_draw(seed: int, disk: int, n: int, variation: float) -> tuple[np.ndarray, np.ndarray]:
+    """The seeded spread and phases of a disk's ``n`` harmonics (memoized: the generator's
+    set-up costs more than a short run; read-only, as they are shared)."""
+    rng = np.random.default_rng([seed, disk])
+    spread = np.maximum(1.0 + variation * rng.standard_normal(n), 0.0)
+    phase = rng.uniform(0.0, 2.0 * np.pi, n)
+    spread.flags.writeable = False
+    phase.flags.writeable = False
+    return spread, phase
 
 
 #: Fewest table points per period of the highest harmonic in :func:`revolution_table`.

@@ -24,6 +24,7 @@ same mode, frequency and amplitude, and restart at phase 0 otherwise.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import logging
@@ -60,10 +61,36 @@ def _factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointControl
     return factory_controller(fmt, scenario)
 
 
+#: the last (format, scenario, factory controller): a fresh drive of the same scenario object
+#: skips hashing the scenario for the cache (it costs more than the copy)
+_LAST_FACTORY: list[Any] = [None, None, None]
+
+
 def _fresh_factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointController:
     """A private copy of the memoized factory controller (a drive's controller is its own)."""
-    c = _factory_controller(fmt, scenario)
-    return FixedPointController(c.sections.copy(), c.shifts.copy(), c.gain, c.fmt)
+    last = _LAST_FACTORY
+    if last[0] is fmt and last[1] is scenario:
+        c = last[2]
+    else:
+        c = _factory_controller(fmt, scenario)
+        last[:] = [fmt, scenario, c]
+    mine = copy.copy(c)            # validated once, when designed: its arrays copied alone
+    mine.sections = c.sections.copy()
+    mine.shifts = c.shifts.copy()
+    return mine
+
+
+@functools.lru_cache(maxsize=8)
+def _board_format(dac_bits: int) -> DspFormat:
+    """The board's default format with the scenario's DAC width (one object per width)."""
+    return dataclasses.replace(DEFAULT_FORMAT, dac_bits=dac_bits)
+
+
+@functools.lru_cache(maxsize=256)
+def _noise_seed(seed: int, disk: int) -> int:
+    """The xorshift64* seed of a disk's converter noise (non-zero)."""
+    state = np.random.SeedSequence([seed, disk, 0x5EED]).generate_state(1, np.uint64)[0]
+    return int(state | np.uint64(1))
 
 
 class Drive:
@@ -81,7 +108,7 @@ class Drive:
 
     def __init__(self, scenario: Scenario, disk: int = 0, fmt: DspFormat | None = None) -> None:
         self._scenario = scenario
-        self.fmt = fmt or dataclasses.replace(DEFAULT_FORMAT, dac_bits=scenario.dsp.dac_bits)
+        self.fmt = fmt or _board_format(scenario.dsp.dac_bits)
         if self.fmt.dac_bits != scenario.dsp.dac_bits:
             raise EmulatorError(
                 f"format dac_bits {self.fmt.dac_bits} differs from the scenario's "
@@ -193,9 +220,8 @@ class Drive:
         self._disk = int(index)
         self._harmonics = disk_harmonics(self.scenario, self._disk, self._rpm)
         self._table = revolution_table(self._harmonics)
-        d = self.scenario.disk
-        seeds = np.random.SeedSequence([d.seed, self._disk, 0x5EED]).generate_state(1, np.uint64)
-        self._rng_state = seeds | np.uint64(1)   # xorshift state must be non-zero
+        self._rng_state = np.array([_noise_seed(self.scenario.disk.seed, self._disk)],
+                                   np.uint64)
 
     @property
     def harmonics(self) -> DiskHarmonics:
@@ -319,7 +345,8 @@ class Drive:
         start_s = self.time_s
         if record:     # what the truth arrays are replayed from
             x0 = self._x.copy()
-            pending = np.roll(self._pipe, -(int(self._pipe_pos[0]) + 1))[:self._pipe.size - 1]
+            size = self._pipe.size      # the ring from the oldest pending code on
+            pending = self._pipe[(int(self._pipe_pos[0]) + 1 + np.arange(size - 1)) % size]
         stats_before = self._stats.copy()
         pos0 = theta0 / (2.0 * np.pi) * n_table
         dpos = h.rotation_hz * sc.tick_s * n_table
