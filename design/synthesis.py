@@ -353,10 +353,12 @@ def realify_pairs(controller: control.StateSpace, zeta_min: float = NEAR_REAL_ZE
         return controller
 
     def realify(r: np.ndarray) -> np.ndarray:
-        w = np.abs(r[near_real(r)])            # one member of each pair, its natural frequency
+        x = r[near_real(r)]                    # one member of each pair
+        w = np.hypot(x.real, x.imag)           # its natural frequency (np.abs of a complex
+        #                                        array can be 2 ulp off; hypot is not)
         keep = r[~(near_real(r) | near_real(np.conj(r)))]
-        return np.concatenate([keep, -w * REAL_PAIR_SPREAD, -w / REAL_PAIR_SPREAD]
-                              ).astype(complex)
+        split = np.column_stack([-w * REAL_PAIR_SPREAD, -w / REAL_PAIR_SPREAD]).ravel()
+        return np.concatenate([keep, split]).astype(complex)   # each pair's two side by side
 
     new_p, new_z = realify(poles), realify(zeros)
     # the zpk gain, read at a frequency away from every root (the geometric mean of their
