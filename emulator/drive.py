@@ -34,6 +34,7 @@ import numpy as np
 
 from emulator import kernel
 from emulator.capture import Capture, Truth
+from emulator.code_buffers import code_arrays
 from emulator.disturbance import DiskHarmonics, disk_harmonics, revolution_table
 from emulator.errors import EmulatorError
 from emulator.factory import factory_controller
@@ -330,9 +331,7 @@ class Drive:
 
         d = sc.disk
         if record:
-            out_vm = np.empty(n, np.int16)
-            out_uf = np.empty(n, np.int16)
-            out_dac = np.empty(n, np.int16)
+            out_vm, out_uf, out_dac = code_arrays(n)   # recycled from dropped captures
         else:
             out_vm = out_uf = out_dac = _EMPTY_I16
         mode_code = (kernel.MODE_CLOSED if mode in _CLOSED else

@@ -6,7 +6,9 @@ scenario's loop rate (500 kHz by default) on one core, best and median of ``--re
 * ``kernel``: ``Drive.run(n, "regulate", record=False)``, the tick loop alone;
 * ``simulate``: ``emulator.simulate(scenario, 1.0, mode="regulate")``, what users and tests
   call: a fresh drive, the run and the capture it returns (codes recorded; the truth arrays
-  are computed when first read);
+  are computed when first read); ``simulate_warm``: the next ``--repeats`` calls, once the
+  process's allocator holds freed memory of a capture's size (the first calls fault their
+  3 MB of fresh pages in, about 0.9 ms each on this machine);
 * ``simulate_truth``: the same with every per-tick truth array read once;
 * ``kernel_quiet``: the kernel without converter noise.
 
@@ -96,6 +98,11 @@ def measure(seconds: float = 1.0, repeats: int = 3) -> dict[str, float]:
     best, median = realtime_factors(lambda: simulate(sc, seconds, mode="regulate"), seconds,
                                     repeats)
     out["simulate_rtf"], out["simulate_rtf_median"] = best, median
+    # the same once the process's allocator holds memory of a capture's size: the first
+    # calls of a process fault their fresh capture pages in (docs/emulator.md)
+    best, median = realtime_factors(lambda: simulate(sc, seconds, mode="regulate"), seconds,
+                                    repeats)
+    out["simulate_warm_rtf"], out["simulate_warm_rtf_median"] = best, median
     best, median = realtime_factors(with_truth, seconds, repeats)
     out["simulate_truth_rtf"], out["simulate_truth_rtf_median"] = best, median
     out["ns_per_tick_kernel"] = 1e9 / (out["kernel_rtf"] * sc.dsp.loop_rate_hz)
@@ -129,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
           f"{args.repeats} (load {load_before:.2f} before, {figures['load_1min']:.2f} after)")
     for key, label in (("kernel", "kernel, no recording"),
                        ("simulate", "simulate() with its capture"),
+                       ("simulate_warm", "  the next 3 calls (warm)"),
                        ("simulate_truth", "simulate(), truth arrays read"),
                        ("kernel_quiet", "kernel, no noise")):
         best, median = figures[f"{key}_rtf"], figures[f"{key}_rtf_median"]
