@@ -440,6 +440,12 @@ class BoardClient:
                 limit = board_s + self.capture_timeout_s
                 raise LinkError(f"capture did not finish within {limit:.1f} s")
             time.sleep(poll)
+        runs = int(self.read_volatile("capture_count")) - count0
+        if runs > 1:
+            # START is a command: a DOWNLOAD repeated after a lost response, or a duplicated
+            # frame, runs the capture again; the buffer then holds the last run
+            log.warning("the board ran this %s capture %d times (its START arrived %d times); "
+                        "the data is the last run's", mode, runs, runs)
         valid = int(m.read("capture_valid"))
         if valid != samples:
             raise LinkError(f"board recorded {valid} samples, {samples} were asked for")
