@@ -62,19 +62,18 @@ def _factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointControl
     return factory_controller(fmt, scenario)
 
 
-#: the last (format, scenario, factory controller): a fresh drive of the same scenario object
-#: skips hashing the scenario for the cache (it costs more than the copy)
-_LAST_FACTORY: list[Any] = [None, None, None]
+#: the last (format, scenario, factory controller), one tuple (read and replaced whole, so
+#: threads see a consistent triple): a fresh drive of the same scenario object skips hashing
+#: the scenario for the cache (it costs more than the copy)
+_LAST_FACTORY: list[tuple[Any, Any, Any]] = [(None, None, None)]
 
 
 def _fresh_factory_controller(fmt: DspFormat, scenario: Scenario) -> FixedPointController:
     """A private copy of the memoized factory controller (a drive's controller is its own)."""
-    last = _LAST_FACTORY
-    if last[0] is fmt and last[1] is scenario:
-        c = last[2]
-    else:
+    last_fmt, last_scenario, c = _LAST_FACTORY[0]
+    if last_fmt is not fmt or last_scenario is not scenario:
         c = _factory_controller(fmt, scenario)
-        last[:] = [fmt, scenario, c]
+        _LAST_FACTORY[0] = (fmt, scenario, c)
     mine = copy.copy(c)            # validated once, when designed: its arrays copied alone
     mine.sections = c.sections.copy()
     mine.shifts = c.shifts.copy()
