@@ -75,6 +75,8 @@ class Capture:
     codes : dict of str to ndarray
         ``vm``, ``uf`` (int16 ADC codes), ``vr``, ``inj`` (int32, v_m LSB with 16 fractional
         bits, as the board generates them) and ``dac`` (int16, the DAC code the DSP computed).
+        A run without a reference or an injection gives a read-only view of zeros for that
+        channel (no memory: ``np.broadcast_to``).
     lsb : dict of str to float
         SI value of one code per channel (units in :data:`LSB_UNITS`).
     truth : Mapping (:class:`Truth` from the emulator)

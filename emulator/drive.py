@@ -51,6 +51,8 @@ _EMPTY_F64 = np.empty(0, dtype=np.float64)
 _EMPTY_I32 = np.empty(0, dtype=np.int32)
 _EMPTY_I64 = np.empty(0, dtype=np.int64)
 _EMPTY_I16 = np.empty(0, dtype=np.int16)
+_ZERO_I32 = np.zeros(1, dtype=np.int32)
+_ZERO_I32.flags.writeable = False
 _NOISE_EDGE, _NOISE_SLOPE = kernel.noise_tables(kernel.gauss_table())
 _STAT_NAMES = kernel.SATURATION_NAMES
 
@@ -377,8 +379,8 @@ class Drive:
         lsb16 = sc.vm_lsb_m_s / (1 << self.fmt.signal_frac)
         codes = {
             "vm": out_vm, "uf": out_uf,
-            "vr": ref if ref.size else np.zeros(n, np.int32),
-            "inj": inj if inj.size else np.zeros(n, np.int32),
+            "vr": ref if ref.size else np.broadcast_to(_ZERO_I32, (n,)),   # read-only,
+            "inj": inj if inj.size else np.broadcast_to(_ZERO_I32, (n,)),  # no memory
             "dac": out_dac,
         }
         plant = functools.partial(_replay_plant, x0, pending, out_dac, p, sc.dac_lsb_v)
