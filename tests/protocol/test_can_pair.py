@@ -45,7 +45,7 @@ def test_recv_waits_for_its_timeout_then_returns_none(pair):
 def test_a_frame_from_another_thread_ends_a_blocking_recv(pair):
     a, b = pair
     threading.Timer(0.02, lambda: b.send(_msg())).start()
-    assert a.recv(timeout=None).arbitration_id == 0x123   # blocks until it arrives
+    assert a.recv(timeout=5.0).arbitration_id == 0x123    # woken by the frame, not the timeout
 
 
 def test_software_filters_apply_and_consume_the_timeout(pair):
