@@ -34,11 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_link_arguments(p)
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="design configuration TOML (default: the paper's DVD 12X design)")
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
-                   help="run directory (default: runs/run-YYYYmmdd-HHMMSS)")
-    p.add_argument("--force", action="store_true",
-                   help="write into --out even if it holds files (a previous run's are "
-                        "overwritten)")
+    add_out_arguments(p, "run")
     p.add_argument("--ram-only", action="store_true",
                    help="stop after the RAM trial: do not program flash")
     p.add_argument("--weight-from-config", action="store_true",
@@ -47,9 +43,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="measure the loop by a stepped sine instead of the gain adjustment, "
                         "identify k, alpha, beta and design from the identified plant "
                         "(docs/sweep.md)")
+    p.set_defaults(func=run)
+
+
+def add_out_arguments(p: argparse.ArgumentParser, kind: str) -> None:
+    """``--out DIR``, ``--force`` and ``--mdf`` of a command that writes a run directory
+    (``kind``: ``run`` or ``sweep``, the default directory's prefix; see :func:`out_dir`)."""
+    p.add_argument("--out", metavar="DIR", type=Path, default=None,
+                   help=f"output directory (default: runs/{kind}-YYYYmmdd-HHMMSS)")
+    p.add_argument("--force", action="store_true",
+                   help=f"write into --out even if it holds files (a previous {kind}'s are "
+                        "overwritten)")
     p.add_argument("--mdf", action="store_true",
                    help="also write every capture as MDF4 (session.mf4) for CANape or INCA")
-    p.set_defaults(func=run)
+
+
+def out_dir(args: argparse.Namespace, kind: str) -> Path:
+    """The run directory of ``--out`` (default ``runs/<kind>-<time>``), checked by
+    :func:`check_out`."""
+    out = args.out or Path("runs") / time.strftime(f"{kind}-%Y%m%d-%H%M%S")
+    check_out(out, args.force)
+    return out
 
 
 def _print_summary(result, out: Path) -> None:
@@ -145,8 +159,7 @@ def run(args: argparse.Namespace) -> int:
     progress.set_enabled(not as_json)
     cfg = load_config(args.config)
     plan = run_plan(cfg)
-    out = args.out or Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
-    check_out(out, args.force)
+    out = out_dir(args, "run")
     from bench.connection import link_settings, refuse_embedded_only
 
     refuse_embedded_only(args)

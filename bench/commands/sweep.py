@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from bench.commands.run import add_out_arguments
 from bench.connection import add_link_arguments
 
 
@@ -67,13 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", metavar="FILE", type=Path,
                    help="design configuration TOML: its nominal plant (default: the paper's)")
     add_sweep_arguments(p)
-    p.add_argument("--out", metavar="DIR", type=Path, default=None,
-                   help="output directory (default: runs/sweep-YYYYmmdd-HHMMSS)")
-    p.add_argument("--force", action="store_true",
-                   help="write into --out even if it holds files (a previous sweep's are "
-                        "overwritten)")
-    p.add_argument("--mdf", action="store_true",
-                   help="also write every capture as MDF4 (session.mf4)")
+    add_out_arguments(p, "sweep")
     p.set_defaults(func=run)
 
 
@@ -128,7 +123,7 @@ def _sweep_timing(out: Path) -> dict | None:
 
 def run(args: argparse.Namespace) -> int:
     from bench import progress
-    from bench.commands.run import check_out
+    from bench.commands.run import out_dir
     from bench.plan import load_config, run_plan
     from bench.plugs import LinkPlug, RecordingPlug
     from bench.recording import software_version
@@ -142,8 +137,7 @@ def run(args: argparse.Namespace) -> int:
     settings = settings_from_args(args)
     cfg = load_config(args.config)
     plan = run_plan(cfg)
-    out = args.out or Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
-    check_out(out, args.force)
+    out = out_dir(args, "sweep")
     from bench.connection import link_settings, refuse_embedded_only
 
     refuse_embedded_only(args)
