@@ -103,6 +103,19 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
+@intrinsic
+def _rare(typingctx, cond):
+    """``cond``, hinted as almost always false (``llvm.expect``): the compiler then lays the
+    branch it guards out of the loop's straight path (a taken branch per check otherwise)."""
+    sig = types.boolean(types.boolean)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(1), [ir.IntType(1), ir.IntType(1)])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.expect.i1")
+        return builder.call(fn, [args[0], ir.Constant(ir.IntType(1), 0)])
+    return sig, codegen
+
+
 def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
     """Inverse-CDF table of a unit-variance Gaussian for the kernel's noise generator.
 
@@ -371,7 +384,7 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
     i_next = _fma(b0_, u, a00 * i_c)
     rest_q = _fma(a12, w, _fma(a11, q, a10 * i_c))
     rest_w = _fma(a22, w, _fma(a21, q, a20 * i_c))
-    if out_before or not (abs(i_next) <= current_limit):
+    if _rare(out_before or not (abs(i_next) <= current_limit)):
         out = not (abs(i_next) <= current_limit)
         i_held = 0.5 * (i_c + i_next)
         if i_held > current_limit:
@@ -435,7 +448,7 @@ SIGNAL_FRAC = DEFAULT_FORMAT.signal_frac   # the kernel's signals: v_m LSB << 16
 @njit(cache=True, inline="always")
 def _clip_dac(dac: int, dac_lo: int, dac_hi: int, stats: np.ndarray) -> int:
     """The DAC code saturated to its range (counted)."""
-    if np.uint64(dac - dac_lo) > np.uint64(dac_hi - dac_lo):      # one compare for both ends
+    if _rare(np.uint64(dac - dac_lo) > np.uint64(dac_hi - dac_lo)):   # both ends at once
         stats[STAT_DAC_SAT] += 1
         return np.int64(dac_hi) if dac > dac_hi else np.int64(dac_lo)
     return dac
@@ -444,7 +457,7 @@ def _clip_dac(dac: int, dac_lo: int, dac_hi: int, stats: np.ndarray) -> int:
 @njit(cache=True, inline="always")
 def _sat32(v: int, stats: np.ndarray) -> int:
     """``v`` saturated to int32 (counted as a DSP signal saturation)."""
-    if np.uint64(v - INT32_MIN) > np.uint64(0xFFFFFFFF):          # one compare for both ends
+    if _rare(np.uint64(v - INT32_MIN) > np.uint64(0xFFFFFFFF)):   # both ends at once
         stats[STAT_SIGNAL_SAT] += 1
         return np.int64(INT32_MAX) if v > 0 else np.int64(INT32_MIN)
     return v
@@ -477,10 +490,10 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
         # -- v_m ADC: the fixed-point prediction, checked against the plain input ------------
         c = (np.int64(rest + pv * fix_one) + kb2_fix * u_code) >> PREDICT_BITS
         exact = np.int64(k_code * w + pv)
-        if c != exact:
+        if _rare(c != exact):
             c = exact
             stats[STAT_PREDICTION_MISS] += 1
-        if np.uint64(c - raw_lo) > np.uint64(raw_hi - raw_lo):     # one compare for both ends
+        if _rare(np.uint64(c - raw_lo) > np.uint64(raw_hi - raw_lo)):   # both ends at once
             c = np.int64(raw_hi) if c > raw_hi else np.int64(raw_lo)
             stats[STAT_VM_CLIP] += 1
         # -- DSP: e = sat32(r + inj - ((c - ADC_OFFSET) << 16)) -------------------------------
@@ -537,7 +550,7 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
             i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
             b0_, b1_, b2_, ad2, bd2, current_limit)
         u_code = applied
-        if clipped:
+        if _rare(clipped):
             stats[STAT_CURRENT_CLIP] += 1
             rest = k_code * fix_one * w
             u_code = np.int64(0)
