@@ -470,14 +470,19 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
     physics. ``st`` is the loop state tuple, ``cst`` the constants; returns the new state.
     ``fast`` (a constant): one section, ``delay_ticks = 1`` and the board's format, with
     the delay line in a register and the format's shifts as immediates."""
-    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
      shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
      a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
-    # the prediction of the next tick's input, scaled to fixed point, straight from the state
-    g_i = k_code * fix_one * a20
-    g_q = k_code * fix_one * a21
-    g_w = k_code * fix_one * a22
+    # the base of a v_m code's prediction, scaled to fixed point: k w less the last held
+    # code's term, from the state one tick before (g) or two ticks before and the code held
+    # then (r, h_u: the second row of A applied once more)
+    kfix = k_code * fix_one
+    g_i, g_q, g_w = kfix * a20, kfix * a21, kfix * a22
+    r_i = kfix * (a20 * a00 + a21 * a10 + a22 * a20)
+    r_q = kfix * (a21 * a11 + a22 * a21)
+    r_w = kfix * (a21 * a12 + a22 * a22)
+    h_u = kfix * (a20 * b0_ + a21 * b1_ + a22 * b2_)
     if fast:
         coef_frac = FAST_COEF_FRAC
         out_shift = FAST_OUT_SHIFT
@@ -545,23 +550,31 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
             applied = pipe[wpos]
         applied_b[k] = applied
         # -- physics over [t_n, t_n+1) ------------------------------------------------------
-        rest = _fma(g_w, w, _fma(g_q, q, g_i * i_c))   # fixed-point prediction base
+        # the prediction base two ticks on, from this tick's state and held code: the code
+        # joins last, so a DAC code reaches the prediction in one multiply-add
+        u = np.float64(applied)
+        ahead = _fma(h_u, u, _fma(r_w, w, _fma(r_q, q, r_i * i_c)))
         i_c, q, w, _, out_i, clipped = _plant_step(
-            i_c, q, w, np.float64(applied), out_i, a00, a10, a11, a12, a20, a21, a22,
+            i_c, q, w, u, out_i, a00, a10, a11, a12, a20, a21, a22,
             b0_, b1_, b2_, ad2, bd2, current_limit)
+        rest = rest2
+        rest2 = ahead
         u_code = applied
         if _rare(clipped):
+            # the clipping model is not the linear update both bases assumed: the next
+            # code is all of k w, the one after follows from the new state
             stats[STAT_CURRENT_CLIP] += 1
-            rest = k_code * fix_one * w
+            rest = kfix * w
+            rest2 = _fma(g_w, w, _fma(g_q, q, g_i * i_c))
             u_code = np.int64(0)
-    return (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
+    return (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
 
 
 @njit(cache=True, inline="always")
 def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
                pipe, ad2, bd2, stats):
     """The serial tick loop of one block with the loop open (DAC codes ``ol_b`` or 0)."""
-    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
      shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
      a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
@@ -594,8 +607,9 @@ def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, 
             b0_, b1_, b2_, ad2, bd2, current_limit)
         if clipped:
             stats[STAT_CURRENT_CLIP] += 1
-    return (i_c, q, w, k_code * fix_one * w, np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held,
-            wpos)
+    kfix = k_code * fix_one
+    return (i_c, q, w, kfix * w, _fma(kfix * a22, w, _fma(kfix * a21, q, kfix * a20 * i_c)),
+            np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
 
 
 # One compiled function per loop variant (the flags above are constants in each).
@@ -721,10 +735,14 @@ def run_kernel(n_ticks, mode,
     n_pipe = pipe.shape[0]
     wpos = pipe_pos[0]
     i_c = x[0]
-    # state: i_c, q, w, w less its held-input term (_plant_step), the DAC code held over the
-    # last tick (0: none, the rest is all of w), driver current outside its limit, the
+    # state: i_c, q, w, the prediction bases of the next two ticks' v_m codes (_closed_body),
+    # the DAC code held over the last tick (0: none, the base is all of k w), driver current
+    # outside its limit, the
     # section-0 history, the delay_ticks = 1 delay line in a register, the ring's index
-    st = (i_c, x[1], x[2], k_code * fix_one * x[2], np.int64(0),
+    kfix = k_code * fix_one
+    st = (i_c, x[1], x[2], kfix * x[2],
+          _fma(kfix * ad3[2, 2], x[2], _fma(kfix * ad3[2, 1], x[1], kfix * ad3[2, 0] * i_c)),
+          np.int64(0),
           not (-current_limit <= i_c <= current_limit),
           hist[0, 0], hist[0, 1], hist[0, 2], hist[0, 3], pipe[(wpos + 1) % n_pipe], wpos)
 
@@ -763,7 +781,7 @@ def run_kernel(n_ticks, mode,
                                          uf_noise_scale, uf_noise_max, dac_to_uf, uf_offset,
                                          adc_lo, adc_hi, record, out_uf[n0:n0 + m])
 
-    (i_c, q, w, rest, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
     x[0] = i_c
     x[1] = q
     x[2] = w
