@@ -53,7 +53,7 @@ _EMPTY_I64 = np.empty(0, dtype=np.int64)
 _EMPTY_I16 = np.empty(0, dtype=np.int16)
 _ZERO_I32 = np.zeros(1, dtype=np.int32)
 _ZERO_I32.flags.writeable = False
-_NOISE_EDGE, _NOISE_SLOPE = kernel.noise_tables(kernel.gauss_table())
+_NOISE_GAUSS = kernel.noise_table(kernel.gauss_table())
 _STAT_NAMES = kernel.SATURATION_NAMES
 
 
@@ -355,7 +355,7 @@ class Drive:
             p.ad3, p.bd3, p.ad2, p.bd2, p.k, p.current_limit_a,
             self._x,
             self._table, pos0, dpos, d.bias_mm_s * 1e-3,
-            _NOISE_EDGE, _NOISE_SLOPE, self._rng_state, d.noise_mm_s * 1e-3,
+            _NOISE_GAUSS, self._rng_state, d.noise_mm_s * 1e-3,
             sc.adc.uf_noise_v,
             sc.vm_lsb_m_s, sc.uf_lsb_v, sc.dac_lsb_v, sc.adc.bits, self.fmt.dac_bits,
             c.sections, c.shifts, c.gain, self._hist, self.fmt.coef_frac,
@@ -374,6 +374,10 @@ class Drive:
                      - stats_before[kernel.STAT_PREDICTION_MISS])
         if misses:
             log.debug("%d v_m code predictions corrected during %s run", misses, mode)
+        rechecked = int(self._stats[kernel.STAT_RECHECKED]
+                        - stats_before[kernel.STAT_RECHECKED])
+        if rechecked:
+            log.debug("%d blocks run again with every check during %s run", rechecked, mode)
         if not record:
             return None
         lsb16 = sc.vm_lsb_m_s / (1 << self.fmt.signal_frac)

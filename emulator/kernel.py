@@ -27,7 +27,8 @@ Per tick ``n`` (time ``t_n = n / loop_rate``), in this order:
 ADCs round to the nearest code (half up) and clip to ``[-2^(b-1), 2^(b-1) - 1]``.
 
 How the work is laid out (the results are those of the plain per-tick order above, bit for
-bit): the run goes in blocks of ``BLOCK`` ticks. Per block, whatever does not depend on the
+bit): the run goes in blocks of ``BLOCK`` ticks, each starting at an anchor of the disk
+position. Per block, whatever does not depend on the
 loop is computed first in loops the compiler vectorizes: the disturbance, the noise samples
 and with them everything of the v_m ADC input but the actuator term (:func:`_sample_block`).
 Then the serial tick loop runs the feedback path only: v_m ADC, DSP, delay line, physics
@@ -42,10 +43,24 @@ more ticks later) would be int -> float, two multiply-adds, float -> int: about 
 latency. The kernel shortens it with an exact prediction: the v_m ADC input is
 ``k w[n] + p[n]`` with ``w[n] = b u + r`` (``u`` the held DAC code, ``r`` the rest of the
 state update), so the code is predicted in 40-bit fixed point as
-``floor(fix(k r + p[n]) + fix(k b) u)``, one integer multiply-add on the held code. The
-prediction is then checked against the float input of the plain formula (off the critical
-path; the check passes unless the input lies within about 1e-8 LSB of a code boundary) and
-replaced by the plain code when it fails, so the code used is always the plain formula's.
+``floor(fix(k r + p[n]) + fix(k b) u)``, one integer multiply-add on the held code. The base
+``fix(k r)`` is itself formed two ticks ahead, from the state and the code held then
+(:func:`_prediction_weights`), so a DAC code reaches it in one multiply-add. The prediction
+is checked against the float input of the plain formula (the check passes unless the input
+lies within about 1e-8 LSB of a code boundary) and replaced by the plain code when it fails,
+so the code used is always the plain formula's.
+
+With the board's format, one section and ``delay_ticks = 1`` (the fast variant) a block
+first runs on speculation (:func:`_closed_spec`): the predicted codes are used unchecked,
+nothing saturates or clips and the physics is the linear update. The loop keeps what the
+checks need (the predictions, the section outputs, the held codes, the state ``w`` and the
+driver current of each tick), and one branch-free pass after the block
+(:func:`_speculation_held`) tells whether every tick is what the checked loop makes of it:
+each prediction equals the plain formula's code, no v_m code, section output or DAC code
+leaves its range, and the driver current stays inside its limit. If any fails, the block runs
+again from its first tick with every check (:func:`_closed_body`, counted in
+``STAT_RECHECKED``), and so does the next block if that one saturated or clipped anything;
+the results are the checked loop's in every case.
 """
 
 from __future__ import annotations
@@ -66,7 +81,7 @@ MODE_OPENLOOP = 2    # loop open, the caller supplies the DAC codes
 
 GAUSS_BINS = 4096
 REANCHOR_TICKS = 1024   # power of two
-BLOCK = REANCHOR_TICKS  # ticks per block; each block starts at an anchor
+BLOCK = 2 * REANCHOR_TICKS  # ticks per block; each starts at an anchor
 
 # Indices of the counters returned in ``stats``: the saturation counters, then diagnostics.
 STAT_CURRENT_CLIP = 0   # ticks with the driver current at its limit
@@ -76,7 +91,8 @@ STAT_DAC_SAT = 3        # DAC codes saturated
 STAT_SIGNAL_SAT = 4     # int32 saturations inside the DSP (error or a section output)
 N_SATURATION = 5
 STAT_PREDICTION_MISS = 5  # closed-loop v_m codes whose fast prediction was corrected
-N_STATS = 6
+STAT_RECHECKED = 6        # fast-variant blocks run again with the checks (speculation failed)
+N_STATS = 7
 #: Names of the saturation counters (``stats[:N_SATURATION]``), in index order.
 SATURATION_NAMES = ("current_clip", "vm_clip", "uf_clip", "dac_saturation",
                     "signal_saturation")
@@ -137,12 +153,14 @@ def gauss_table(bins: int = GAUSS_BINS) -> np.ndarray:
     return edges / np.sqrt(variance)
 
 
-def noise_tables(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(edge, slope)`` of a :func:`gauss_table` as the kernel reads it: sample =
-    ``edge[bin] + point * slope[bin]`` with ``point`` the 20-bit position within the bin."""
-    edge = np.ascontiguousarray(table[:-1])
-    slope = (table[1:] - table[:-1]) * (1.0 / 1048576.0)
-    return edge, slope
+def noise_table(table: np.ndarray) -> np.ndarray:
+    """A :func:`gauss_table` as the kernel reads it, float64[bins, 2]: sample =
+    ``t[bin, 0] + point * t[bin, 1]`` with ``point`` the 20-bit position within the bin. A
+    bin's edge and slope share a cache line (the bins are drawn at random)."""
+    out = np.empty((table.shape[0] - 1, 2))
+    out[:, 0] = table[:-1]
+    out[:, 1] = (table[1:] - table[:-1]) * (1.0 / 1048576.0)
+    return out
 
 
 @njit(cache=True, inline="always")
@@ -155,20 +173,21 @@ def _xorshift(state: np.uint64) -> tuple[np.uint64, np.uint64]:
 
 
 @njit(cache=True, inline="always")
-def _gauss_hi(r: np.uint64, edge: np.ndarray, slope: np.ndarray) -> float:
+def _gauss_hi(r: np.uint64, gauss: np.ndarray) -> float:
     """Unit-variance sample from the upper half of ``r``: 12 bits pick the bin of the
-    inverse-CDF table, 20 bits the point within it (feeds the v_m converter)."""
+    inverse-CDF table (:func:`noise_table`), 20 bits the point within it (feeds the v_m
+    converter)."""
     ia = np.int64(r >> np.uint64(52))
     fa = np.float64(np.int64((r >> np.uint64(32)) & np.uint64(0xFFFFF)))
-    return edge[ia] + fa * slope[ia]
+    return gauss[ia, 0] + fa * gauss[ia, 1]
 
 
 @njit(cache=True, inline="always")
-def _gauss_lo(r: np.uint64, edge: np.ndarray, slope: np.ndarray) -> float:
+def _gauss_lo(r: np.uint64, gauss: np.ndarray) -> float:
     """Unit-variance sample from the lower half of ``r`` (feeds the u_f converter)."""
     ib = np.int64((r >> np.uint64(20)) & np.uint64(0xFFF))
     fb = np.float64(np.int64(r & np.uint64(0xFFFFF)))
-    return edge[ib] + fb * slope[ib]
+    return gauss[ib, 0] + fb * gauss[ib, 1]
 
 
 @njit(cache=True, inline="always")
@@ -236,55 +255,58 @@ def _ticks_before_wrap(pos: float, dpos: float, n_table: int, limit: int) -> int
 
 
 @njit(cache=True, inline="always")
-def _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
+def _sample_tick(k, pos, rng, table, slope, n_table, gauss, noise_vm_std,
                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
                  noise_uf_on, defer_uf):
     """One tick of :func:`_sample_block` at disk position ``pos``; returns the rng state."""
     vd = _interpolate(pos, table, slope)
     if noise:
         rng, r = _xorshift(rng)
-        vd += noise_vm_std * _gauss_hi(r, edge, gslope)
+        vd += noise_vm_std * _gauss_hi(r, gauss)
         if noise_uf_on:
             if defer_uf:
                 rand_b[k] = r
             else:
-                noise_uf[k] = uf_noise_scale * _gauss_lo(r, edge, gslope)
+                noise_uf[k] = uf_noise_scale * _gauss_lo(r, gauss)
     pre_vm[k] = vd * inv_vm_lsb + vm_offset
     return rng
 
 
 @njit(cache=True, inline="always")
-def _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+def _sample_body(n0, m, table, slope, pos0, dpos, gauss, rng, noise_vm_std,
                  uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
                  noise_uf_on, defer_uf):
     n_table = table.shape[0] - 1
-    pos = _anchor(pos0, dpos, n0, n_table, 1.0 / n_table)
-    rng = _sample_tick(np.uint64(0), pos, rng, table, slope, n_table, edge, gslope, noise_vm_std,
-                       uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, noise,
-                       noise_uf_on, defer_uf)
-    k = np.uint64(1)
     m = np.uint64(m)
-    while k < m:
-        # the position's recursion is the loop's dependency chain: keep the rare wrap check
-        # off it (as a compare-and-select it would triple the chain)
-        free = k + _ticks_before_wrap(pos, dpos, n_table, m - k)
-        for j in range(k, free):
-            pos += dpos
-            rng = _sample_tick(j, pos, rng, table, slope, n_table, edge, gslope,
-                               noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
-        k = free
-        if k < m:
-            pos = _advance(pos, dpos, n_table)
-            rng = _sample_tick(k, pos, rng, table, slope, n_table, edge, gslope,
-                               noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
-                               noise_uf, rand_b, noise, noise_uf_on, defer_uf)
-            k += np.uint64(1)
+    for a in range(0, m, REANCHOR_TICKS):       # each anchor's ticks
+        a = np.uint64(a)
+        end = min(a + np.uint64(REANCHOR_TICKS), m)
+        pos = _anchor(pos0, dpos, n0 + a, n_table, 1.0 / n_table)
+        rng = _sample_tick(a, pos, rng, table, slope, n_table, gauss, noise_vm_std,
+                           uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b,
+                           noise, noise_uf_on, defer_uf)
+        k = a + np.uint64(1)
+        while k < end:
+            # the position's recursion is the loop's dependency chain: keep the rare wrap
+            # check off it (as a compare-and-select it would triple the chain)
+            free = k + _ticks_before_wrap(pos, dpos, n_table, end - k)
+            for j in range(k, free):
+                pos += dpos
+                rng = _sample_tick(j, pos, rng, table, slope, n_table, gauss,
+                                   noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                                   noise_uf, rand_b, noise, noise_uf_on, defer_uf)
+            k = free
+            if k < end:
+                pos = _advance(pos, dpos, n_table)
+                rng = _sample_tick(k, pos, rng, table, slope, n_table, gauss,
+                                   noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
+                                   noise_uf, rand_b, noise, noise_uf_on, defer_uf)
+                k += np.uint64(1)
     return rng
 
 
 @njit(cache=True)
-def _sample_block(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+def _sample_block(n0, m, table, slope, pos0, dpos, gauss, rng, noise_vm_std,
                   uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b, defer_uf):
     """The loop-independent part of one block's samples, ticks ``n0 .. n0 + m - 1`` (``n0``
     an anchor). ``pre_vm[k]`` is the v_m ADC input but for the actuator term,
@@ -294,31 +316,31 @@ def _sample_block(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_s
     from it only if it needs it. Returns the rng state (unchanged without noise: the
     generator steps only while some converter has noise)."""
     if uf_noise_scale > 0.0 and defer_uf:
-        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+        return _sample_body(n0, m, table, slope, pos0, dpos, gauss, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
                             noise_uf, rand_b, True, True, True)
     if uf_noise_scale > 0.0:
-        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+        return _sample_body(n0, m, table, slope, pos0, dpos, gauss, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
                             noise_uf, rand_b, True, True, False)
     if noise_vm_std > 0.0:
-        return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng,
+        return _sample_body(n0, m, table, slope, pos0, dpos, gauss, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
                             noise_uf, rand_b, True, False, False)
-    return _sample_body(n0, m, table, slope, pos0, dpos, edge, gslope, rng, noise_vm_std,
+    return _sample_body(n0, m, table, slope, pos0, dpos, gauss, rng, noise_vm_std,
                         uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm, noise_uf, rand_b,
                         False, False, False)
 
 
 @njit(cache=True, inline="always")
-def _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, noise_uf_on,
+def _uf_pass(m, applied, noise_uf, rand_b, gauss, uf_noise_scale, noise_uf_on,
              deferred, dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
     clips = 0
     for k in range(m):
         scaled = np.float64(applied[k]) * dac_to_uf + uf_offset
         if noise_uf_on:
             if deferred:
-                scaled += uf_noise_scale * _gauss_lo(rand_b[k], edge, gslope)
+                scaled += uf_noise_scale * _gauss_lo(rand_b[k], gauss)
             else:
                 scaled += noise_uf[k]
         code = np.int64(scaled) - ADC_OFFSET
@@ -329,7 +351,7 @@ def _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, noise_u
 
 
 @njit(cache=True)
-def _uf_block(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, uf_noise_max,
+def _uf_block(m, applied, noise_uf, rand_b, gauss, uf_noise_scale, uf_noise_max,
               dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf):
     """u_f ADC over one block: the held DAC voltage plus its noise (recording: the samples
     ``noise_uf`` of the sample pass; else drawn here from the generator outputs
@@ -353,12 +375,12 @@ def _uf_block(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, uf_noi
         if top < adc_hi + ADC_OFFSET and bottom >= adc_lo + ADC_OFFSET + 1:
             return 0
     if uf_noise_scale > 0.0 and record:
-        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+        return _uf_pass(m, applied, noise_uf, rand_b, gauss, uf_noise_scale, True,
                         False, dac_to_uf, uf_offset, adc_lo, adc_hi, True, out_uf)
     if uf_noise_scale > 0.0:
-        return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, True,
+        return _uf_pass(m, applied, noise_uf, rand_b, gauss, uf_noise_scale, True,
                         True, dac_to_uf, uf_offset, adc_lo, adc_hi, False, out_uf)
-    return _uf_pass(m, applied, noise_uf, rand_b, edge, gslope, uf_noise_scale, False, False,
+    return _uf_pass(m, applied, noise_uf, rand_b, gauss, uf_noise_scale, False, False,
                     dac_to_uf, uf_offset, adc_lo, adc_hi, record, out_uf)
 
 
@@ -371,6 +393,18 @@ ADC_OFFSET = 1 << 20
 
 
 @njit(cache=True, inline="always")
+def _linear_parts(i_c, q, w, u, a00, a10, a11, a12, a20, a21, a22, b0_):
+    """The linear (exact ZOH) update's parts: the next driver current, and ``q``, ``w`` less
+    their held-input terms ``b1_ u``, ``b2_ u`` (see :func:`_plant_step`)."""
+    # fused multiply-adds, the held input's term last: it is the end of the loop's feedback
+    # chain (DAC code -> state), the state terms are ready earlier
+    i_next = _fma(b0_, u, a00 * i_c)
+    rest_q = _fma(a12, w, _fma(a11, q, a10 * i_c))
+    rest_w = _fma(a22, w, _fma(a21, q, a20 * i_c))
+    return i_next, rest_q, rest_w
+
+
+@njit(cache=True, inline="always")
 def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_,
                 ad2, bd2, current_limit):
     """Driver + actuator over one tick with the DAC code ``u`` (float) held.
@@ -379,11 +413,8 @@ def _plant_step(i_c, q, w, u, out_before, a00, a10, a11, a12, a20, a21, a22, b0_
     input's term ``b2_ u`` (the whole ``w`` when clipping), ``out`` whether the new driver
     current lies outside its limit, ``clipped`` whether this tick ran the clipping model
     (the current was outside its limit at either end, ``out_before`` telling the start)."""
-    # fused multiply-adds, the held input's term last: it is the end of the loop's feedback
-    # chain (DAC code -> state), the state terms are ready earlier
-    i_next = _fma(b0_, u, a00 * i_c)
-    rest_q = _fma(a12, w, _fma(a11, q, a10 * i_c))
-    rest_w = _fma(a22, w, _fma(a21, q, a20 * i_c))
+    i_next, rest_q, rest_w = _linear_parts(i_c, q, w, u, a00, a10, a11, a12, a20, a21, a22,
+                                           b0_)
     if _rare(out_before or not (abs(i_next) <= current_limit)):
         out = not (abs(i_next) <= current_limit)
         i_held = 0.5 * (i_c + i_next)
@@ -464,6 +495,60 @@ def _sat32(v: int, stats: np.ndarray) -> int:
 
 
 @njit(cache=True, inline="always")
+def _prediction_weights(cst):
+    """The weights of a v_m code's prediction base (fixed point, ``k_code * 2^PREDICT_BITS``
+    per unit of ``w``): ``k w`` less the last held code's term, from the state one tick
+    before (``g``), or from the state two ticks before and the code held then (``r``, ``h_u``:
+    the third row of A applied once more)."""
+    (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
+     shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
+     a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
+    kfix = k_code * fix_one
+    return (kfix, kfix * a20, kfix * a21, kfix * a22,
+            kfix * (a20 * a00 + a21 * a10 + a22 * a20), kfix * (a21 * a11 + a22 * a21),
+            kfix * (a21 * a12 + a22 * a22), kfix * (a20 * b0_ + a21 * b1_ + a22 * b2_))
+
+
+@njit(cache=True, inline="always")
+def _clip_vm(c, raw_lo, raw_hi, stats):
+    """The v_m code (offset by ADC_OFFSET) clipped to the converter's range (counted)."""
+    if _rare(np.uint64(c - raw_lo) > np.uint64(raw_hi - raw_lo)):   # both ends at once
+        stats[STAT_VM_CLIP] += 1
+        return np.int64(raw_hi) if c > raw_hi else np.int64(raw_lo)
+    return c
+
+
+@njit(cache=True, inline="always")
+def _error(k, c, has_ref, has_inj, fast, ref_b, inj_b, off16, stats):
+    """The DSP's error at tick ``k`` of the block, ``sat32(r + inj - ((c - ADC_OFFSET) <<
+    16))`` for the offset code ``c`` (``off16`` is ``ADC_OFFSET << 16``)."""
+    base = off16
+    if has_ref:
+        base += ref_b[k]
+    if has_inj:
+        base += inj_b[k]
+    e = base - (c << SIGNAL_FRAC)
+    if has_ref or has_inj or not fast:   # else e stays in int32 (fast: ADC <= 15 bits)
+        e = _sat32(e, stats)
+    return e
+
+
+@njit(cache=True, inline="always")
+def _section0_raw(e, x1, x2, y1, y2, b0, b1, b2, a1, a2, shl, shr, coef_round, coef_frac):
+    """Section 0 of the controller (docs/dsp_format.md) on the error ``e`` with the history
+    ``x1 x2 y1 y2``: its output before the int32 saturation."""
+    num = ((b0 * e + (b1 * x1 + b2 * x2)) << shl) >> shr
+    return (num - (a1 * y1 + a2 * y2) + coef_round) >> coef_frac
+
+
+@njit(cache=True, inline="always")
+def _section0(e, x1, x2, y1, y2, b0, b1, b2, a1, a2, shl, shr, coef_round, coef_frac, stats):
+    """:func:`_section0_raw`, saturated to int32 (counted)."""
+    return _sat32(_section0_raw(e, x1, x2, y1, y2, b0, b1, b2, a1, a2, shl, shr, coef_round,
+                                coef_frac), stats)
+
+
+@njit(cache=True, inline="always")
 def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
                  out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats):
     """The serial tick loop of one block in the closed loop: v_m ADC, DSP, delay line,
@@ -474,15 +559,7 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
     (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
      shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
      a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
-    # the base of a v_m code's prediction, scaled to fixed point: k w less the last held
-    # code's term, from the state one tick before (g) or two ticks before and the code held
-    # then (r, h_u: the second row of A applied once more)
-    kfix = k_code * fix_one
-    g_i, g_q, g_w = kfix * a20, kfix * a21, kfix * a22
-    r_i = kfix * (a20 * a00 + a21 * a10 + a22 * a20)
-    r_q = kfix * (a21 * a11 + a22 * a21)
-    r_w = kfix * (a21 * a12 + a22 * a22)
-    h_u = kfix * (a20 * b0_ + a21 * b1_ + a22 * b2_)
+    kfix, g_i, g_q, g_w, r_i, r_q, r_w, h_u = _prediction_weights(cst)
     if fast:
         coef_frac = FAST_COEF_FRAC
         out_shift = FAST_OUT_SHIFT
@@ -498,22 +575,13 @@ def _closed_body(m, fast, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, rec
         if _rare(c != exact):
             c = exact
             stats[STAT_PREDICTION_MISS] += 1
-        if _rare(np.uint64(c - raw_lo) > np.uint64(raw_hi - raw_lo)):   # both ends at once
-            c = np.int64(raw_hi) if c > raw_hi else np.int64(raw_lo)
-            stats[STAT_VM_CLIP] += 1
+        c = _clip_vm(c, raw_lo, raw_hi, stats)
         # -- DSP: e = sat32(r + inj - ((c - ADC_OFFSET) << 16)) -------------------------------
-        base = off16
-        if has_ref:
-            base += ref_b[k]
-        if has_inj:
-            base += inj_b[k]
-        e = base - (c << SIGNAL_FRAC)
-        if has_ref or has_inj or not fast:   # else e stays in int32 (fast: ADC <= 15 bits)
-            e = _sat32(e, stats)
+        e = _error(k, c, has_ref, has_inj, fast, ref_b, inj_b, off16, stats)
         # section 0 with its coefficients and history in registers, further sections from
         # the arrays
-        num = ((s0b0 * e + (s0b1 * h0x1 + s0b2 * h0x2)) << shl_0) >> shr_0
-        y = _sat32((num - (s0a1 * h0y1 + s0a2 * h0y2) + coef_round) >> coef_frac, stats)
+        y = _section0(e, h0x1, h0x2, h0y1, h0y2, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0, shr_0,
+                      coef_round, coef_frac, stats)
         h0x2 = h0x1
         h0x1 = e
         h0y2 = h0y1
@@ -612,23 +680,133 @@ def _open_body(m, has_ol, ol_b, pre_vm, applied_b, record, out_vm, out_dac, st, 
             np.int64(0), out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
 
 
+@njit(cache=True)
+def _closed_spec(m, has_ref, has_inj, ref_b, inj_b, pre_vm, codes, record, out_vm, out_dac,
+                 st, cst, spec_f, stats):
+    """The fast variant's tick loop of one block on speculation: each v_m code is the
+    fixed-point prediction, nothing saturates or clips, and the physics is the linear
+    update; none of it is checked in the loop. What the checks need is kept instead
+    (``codes``: the held DAC code at ``[k]``, the predicted v_m code at ``[BLOCK + k]``, the
+    section's output at ``[2 BLOCK + k]``; ``spec_f``: the ``w`` the plain formula takes at
+    ``[k]``, the new driver current at ``[BLOCK + k]``), and :func:`_speculation_held` then
+    tells whether every tick is what :func:`_closed_body` makes of it. Returns the state as
+    :func:`_closed_body` does; ``stats`` counts only what the loop still checks (the error's
+    saturation with a reference or an injection).
+
+    Its own compiled function: the tick loop then has the registers to itself."""
+    (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos) = st
+    (k_code, fix_one, kb2_fix, raw_lo, raw_hi, off16, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
+     shr_0, coef_frac, gain64, out_shift, dac_lo, dac_hi, n_sec, n_pipe,
+     a00, a10, a11, a12, a20, a21, a22, b0_, b1_, b2_, current_limit) = cst
+    kfix, g_i, g_q, g_w, r_i, r_q, r_w, h_u = _prediction_weights(cst)
+    coef_round = np.int64(1) << (FAST_COEF_FRAC - 1)
+    out_round = np.int64(1) << (FAST_OUT_SHIFT - 1)
+    for k in range(m):
+        c = (np.int64(rest + pre_vm[k] * fix_one) + kb2_fix * u_code) >> PREDICT_BITS
+        codes[BLOCK + k] = c
+        spec_f[k] = w
+        e = _error(k, c, has_ref, has_inj, True, ref_b, inj_b, off16, stats)
+        y = _section0_raw(e, h0x1, h0x2, h0y1, h0y2, s0b0, s0b1, s0b2, s0a1, s0a2, shl_0,
+                          shr_0, coef_round, FAST_COEF_FRAC)
+        codes[2 * BLOCK + k] = y
+        h0x2 = h0x1
+        h0x1 = e
+        h0y2 = h0y1
+        h0y1 = y
+        dac = (gain64 * y + out_round) >> FAST_OUT_SHIFT
+        if record:
+            out_vm[k] = c - ADC_OFFSET
+            out_dac[k] = dac
+        applied = held
+        held = dac
+        codes[k] = applied
+        u = np.float64(applied)
+        ahead = _fma(h_u, u, _fma(r_w, w, _fma(r_q, q, r_i * i_c)))
+        i_c, rest_q, rest_w = _linear_parts(i_c, q, w, u, a00, a10, a11, a12, a20, a21, a22,
+                                            b0_)
+        q = _fma(b1_, u, rest_q)
+        w = _fma(b2_, u, rest_w)
+        spec_f[BLOCK + k] = i_c
+        rest = rest2
+        rest2 = ahead
+        u_code = applied
+    return (i_c, q, w, rest, rest2, u_code, out_i, h0x1, h0x2, h0y1, h0y2, held, wpos)
+
+
+@njit(cache=True)
+def _speculation_held(m, spec_f, pre_vm, codes, held, cst, limit_bits):
+    """Whether a block run on speculation (:func:`_closed_spec`) is the checked one: at each
+    tick the predicted v_m code equals the plain formula's and lies inside the converter's
+    range, the section's output inside int32, the DAC code (``held``: the block's last)
+    inside its range, and the driver current inside its limit (no tick needed the clipping
+    model).
+
+    One pass of integer arithmetic the compiler vectorizes: a difference that must be 0 is
+    OR-ed into one word, a margin that must not be negative into another (its sign bit). The
+    current's margin compares the IEEE bit patterns of ``|i|`` and the limit, which order as
+    the numbers do for non-negative floats and put a NaN above any limit (``limit_bits``:
+    the pattern of the limit)."""
+    k_code, raw_lo, raw_hi, dac_lo, dac_hi = cst[0], cst[3], cst[4], cst[16], cst[17]
+    bits = spec_f.view(np.int64)
+    magnitude = np.int64(0x7FFFFFFFFFFFFFFF)
+    differ = np.int64(0)
+    margin = (held - dac_lo) | (dac_hi - held)
+    for k in range(m):
+        c = codes[BLOCK + k]
+        y = codes[2 * BLOCK + k]
+        u = codes[k]
+        differ |= c ^ np.int64(k_code * spec_f[k] + pre_vm[k])
+        margin |= ((c - raw_lo) | (raw_hi - c) | (y - INT32_MIN) | (INT32_MAX - y)
+                   | (u - dac_lo) | (dac_hi - u) | (limit_bits - (bits[BLOCK + k] & magnitude)))
+    return differ == 0 and margin >= 0
+
+
+@njit(cache=True, inline="always")
+def _closed_fast_block(m, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
+                       out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats, spec):
+    """One block of the fast variant: on speculation (:func:`_closed_spec`) unless the last
+    block had to be run with the checks or it starts with the driver current outside its
+    limit; again with every check (:func:`_closed_body`) where the speculation did not
+    hold. ``spec`` holds the speculative run's counter, its record and whether the last
+    block saturated or clipped anything."""
+    spec_stats, spec_f, codes, careful, limit_bits = spec
+    if careful[0] == 0 and not st[6]:
+        spec_stats[:] = 0
+        if record:
+            new = _closed_spec(m, has_ref, has_inj, ref_b, inj_b, pre_vm, codes, True, out_vm,
+                               out_dac, st, cst, spec_f, spec_stats)
+        else:
+            new = _closed_spec(m, has_ref, has_inj, ref_b, inj_b, pre_vm, codes, False, out_vm,
+                               out_dac, st, cst, spec_f, spec_stats)
+        if (not spec_stats.any()) and _speculation_held(m, spec_f, pre_vm, codes, new[11],
+                                                         cst, limit_bits):
+            return new
+        stats[STAT_RECHECKED] += 1
+    before = stats[:N_SATURATION].copy()
+    st = _closed_body(m, True, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, record,
+                      out_vm, out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+    careful[0] = np.any(stats[:N_SATURATION] != before)
+    return st
+
+
 # One compiled function per loop variant (the flags above are constants in each).
 
 @njit(cache=True)
 def _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
-                 sections, shifts, hist, pipe, ad2, bd2, stats):
+                 sections, shifts, hist, pipe, ad2, bd2, stats, spec):
     """Closed loop, fast variant, v_r = inj = 0 (regulate)."""
-    return _closed_body(m, True, False, False, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
-                        out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+    return _closed_fast_block(m, False, False, ref_b, inj_b, pre_vm, applied_b, record,
+                              out_vm, out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2,
+                              stats, spec)
 
 
 @njit(cache=True)
 def _closed_fast_ref(m, ref_b, inj_b, pre_vm, applied_b, record, out_vm, out_dac, st, cst,
-                     sections, shifts, hist, pipe, ad2, bd2, stats):
+                     sections, shifts, hist, pipe, ad2, bd2, stats, spec):
     """Closed loop, fast variant, with a reference or an injection (either may be empty)."""
-    return _closed_body(m, True, ref_b.shape[0] > 0, inj_b.shape[0] > 0, ref_b, inj_b, pre_vm,
-                        applied_b, record, out_vm, out_dac, st, cst, sections, shifts, hist,
-                        pipe, ad2, bd2, stats)
+    return _closed_fast_block(m, ref_b.shape[0] > 0, inj_b.shape[0] > 0, ref_b, inj_b, pre_vm,
+                              applied_b, record, out_vm, out_dac, st, cst, sections, shifts,
+                              hist, pipe, ad2, bd2, stats, spec)
 
 
 @njit(cache=True)
@@ -653,7 +831,7 @@ def run_kernel(n_ticks, mode,
                ad3, bd3, ad2, bd2, k_act, current_limit,
                x,
                table, pos0, dpos, bias,
-               noise_edge, noise_slope, rng_state, noise_vm_std, noise_uf_std,
+               noise_gauss, rng_state, noise_vm_std, noise_uf_std,
                vm_lsb, uf_lsb, dac_lsb, adc_bits, dac_bits,
                sections, shifts, gain, hist, coef_frac, out_shift,
                pipe, pipe_pos,
@@ -679,8 +857,8 @@ def run_kernel(n_ticks, mode,
         Disk position at the first tick and its increment per tick, in table steps.
     bias : float
         DC bias of the v_m channel (m/s).
-    noise_edge, noise_slope : float64[GAUSS_BINS]
-        The unit-variance inverse-CDF table (:func:`noise_tables`).
+    noise_gauss : float64[GAUSS_BINS, 2]
+        The unit-variance inverse-CDF table (:func:`noise_table`).
     rng_state : uint64[1], *state*
         xorshift64* state of the noise generator (one step per tick gives both samples).
     noise_vm_std, noise_uf_std : float
@@ -750,15 +928,22 @@ def run_kernel(n_ticks, mode,
     noise_uf = np.empty(BLOCK)
     rand_b = np.empty(BLOCK, dtype=np.uint64)
     # the largest u_f noise sample (LSB): the table's outermost edge, with room for rounding
-    table_max = max(abs(noise_edge[0]), abs(noise_edge[-1]) + abs(noise_slope[-1]) * 1048576.0)
+    table_max = max(abs(noise_gauss[0, 0]),
+                    abs(noise_gauss[-1, 0]) + abs(noise_gauss[-1, 1]) * 1048576.0)
     uf_noise_max = max(uf_noise_scale, 0.0) * table_max * (1.0 + 1e-9) + 1e-9
-    applied_b = np.empty(BLOCK, dtype=np.int64)
+    # the held DAC codes of a block, then (the fast variant's speculation) its predicted v_m
+    # codes and section outputs; the speculation's counter, its w and driver current, and
+    # whether the last block saturated or clipped anything
+    codes = np.empty(3 * BLOCK, dtype=np.int64)
+    applied_b = codes[:BLOCK]
+    spec = (np.zeros(N_STATS, dtype=np.int64), np.empty(2 * BLOCK), codes,
+            np.zeros(1, dtype=np.int64), np.array([current_limit]).view(np.int64)[0])
     has_ref = ref.shape[0] > 0 or inj.shape[0] > 0
     fast = (sections.shape[0] == 1 and n_pipe == 2 and coef_frac == FAST_COEF_FRAC
             and out_shift == FAST_OUT_SHIFT and adc_bits <= 15)
     for n0 in range(0, n_ticks, BLOCK):
         m = min(BLOCK, n_ticks - n0)
-        rng = _sample_block(n0, m, table, slope, pos0, dpos, noise_edge, noise_slope, rng,
+        rng = _sample_block(n0, m, table, slope, pos0, dpos, noise_gauss, rng,
                             noise_vm_std, uf_noise_scale, inv_vm_lsb, vm_offset, pre_vm,
                             noise_uf, rand_b, not record)
         ovm = out_vm[n0:n0 + m]
@@ -773,11 +958,11 @@ def run_kernel(n_ticks, mode,
                              sections, shifts, hist, pipe, ad2, bd2, stats)
         elif has_ref:
             st = _closed_fast_ref(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st,
-                                  cst, sections, shifts, hist, pipe, ad2, bd2, stats)
+                                  cst, sections, shifts, hist, pipe, ad2, bd2, stats, spec)
         else:
             st = _closed_fast(m, ref_b, inj_b, pre_vm, applied_b, record, ovm, odac, st, cst,
-                              sections, shifts, hist, pipe, ad2, bd2, stats)
-        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, rand_b, noise_edge, noise_slope,
+                              sections, shifts, hist, pipe, ad2, bd2, stats, spec)
+        stats[STAT_UF_CLIP] += _uf_block(m, applied_b, noise_uf, rand_b, noise_gauss,
                                          uf_noise_scale, uf_noise_max, dac_to_uf, uf_offset,
                                          adc_lo, adc_hi, record, out_uf[n0:n0 + m])
 

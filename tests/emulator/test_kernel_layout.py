@@ -42,6 +42,62 @@ def test_closed_loop_codes_follow_from_the_truth_at_every_tick(scenario):
                           run_board_controller(board_error(cap), c.sections, c.shifts, c.gain))
 
 
+def test_the_speculative_loop_holds_where_nothing_saturates(scenario):
+    """Regulate and a seek without saturation run on speculation (no block checked again),
+    and the codes still follow from the truth and the format document."""
+    import emulator.kernel as kernel
+
+    sc = quiet(scenario)
+    drive = Drive(sc)
+    caps = [drive.run(6000, "seek", tracks=200), drive.run(9000, "regulate")]
+    assert drive._stats[kernel.STAT_RECHECKED] == 0
+    assert not any(drive.saturation.values())
+    c = drive.controller
+    for cap in caps:
+        assert np.array_equal(cap.codes["vm"], adc_of_truth(cap, sc))
+    # the DSP history starts at zero in the first capture, as in the reference
+    assert np.array_equal(caps[0].codes["dac"],
+                          run_board_controller(board_error(caps[0]), c.sections, c.shifts,
+                                               c.gain))
+
+
+def _rechecked(drive):
+    import emulator.kernel as kernel
+
+    return int(drive._stats[kernel.STAT_RECHECKED])
+
+
+def test_a_clipping_v_m_converter_sends_the_block_back_to_the_checks(scenario):
+    """A v_m range below the seek's peak velocity: the converter clips, the speculative
+    blocks do not hold, and the codes are the clipped ADC of the truth and the controller of
+    those codes."""
+    sc = quiet(scenario).replace(adc={"vm_full_scale_m_s": 0.02})
+    drive = Drive(sc)
+    cap = drive.run(12000, "seek", tracks=200)
+    assert drive.saturation["vm_clip"] > 0 and _rechecked(drive) > 0
+    assert np.array_equal(cap.codes["vm"], adc_of_truth(cap, sc))
+    c = drive.controller
+    dac = run_board_controller(board_error(cap), c.sections, c.shifts, c.gain)
+    assert np.array_equal(cap.codes["dac"], dac)
+
+
+def test_a_saturating_section_sends_the_block_back_to_the_checks(scenario):
+    """A double integrator as the controller winds its section output up to the int32
+    rails: the speculation does not hold there, and the DAC codes are still the format
+    document's (saturation included)."""
+    sc = quiet(scenario)
+    one = 1 << 29
+    wind_up = FixedPointController(np.array([[one, 0, 0, -2 * one, one]]), np.array([0]),
+                                   1 << 20)
+    drive = Drive(sc)
+    drive.set_controller(wind_up)
+    cap = drive.run(12000, "regulate")
+    assert drive.saturation["signal_saturation"] > 0 and _rechecked(drive) > 0
+    dac = run_board_controller(board_error(cap), wind_up.sections, wind_up.shifts,
+                               wind_up.gain)
+    assert np.array_equal(cap.codes["dac"], dac)
+
+
 def test_codes_follow_from_the_truth_while_the_current_clips(scenario):
     """With the driver current clipping in the closed loop (the clipping model, not the
     linear ZOH), the v_m codes still follow from the truth and the DAC codes from the
@@ -51,7 +107,7 @@ def test_codes_follow_from_the_truth_while_the_current_clips(scenario):
     fc = factory_controller(scenario=sc)
     drive.set_controller(FixedPointController(fc.sections, fc.shifts, fc.gain * 40))
     cap = drive.run(20000, "inject", injection_hz=300.0, injection_m_s=15e-3)
-    assert cap.truth["saturation"]["current_clip"] > 1000
+    assert cap.truth["saturation"]["current_clip"] > 1000 and _rechecked(drive) > 0
     assert np.array_equal(cap.codes["vm"], adc_of_truth(cap, sc))
     c = drive.controller
     assert np.array_equal(cap.codes["dac"],
@@ -70,7 +126,8 @@ def test_a_wrong_prediction_never_reaches_the_codes(scenario, monkeypatch, caplo
     reference.run(3000, "regulate", record=False)
     want = reference.run(4000, "inject", injection_hz=700.0, injection_m_s=2e-3)
     monkeypatch.setattr(kernel, "PREDICT_BITS", 4)
-    for name in ("_closed_fast", "_closed_fast_ref"):
+    # the speculative loop first (the others call it), then what calls it
+    for name in ("_closed_spec", "_closed_fast", "_closed_fast_ref"):
         monkeypatch.setattr(kernel, name, numba.njit(cache=False)(getattr(kernel, name).py_func))
     monkeypatch.setattr(kernel, "run_kernel",
                         numba.njit(cache=False, error_model="numpy")(kernel.run_kernel.py_func))
@@ -80,6 +137,9 @@ def test_a_wrong_prediction_never_reaches_the_codes(scenario, monkeypatch, caplo
         got = drive.run(4000, "inject", injection_hz=700.0, injection_m_s=2e-3)
     misses = drive._stats[kernel.STAT_PREDICTION_MISS]
     assert misses > 100 and any("predictions corrected" in r.getMessage() for r in caplog.records)
+    # the speculative blocks did not hold and ran again with the checks
+    assert drive._stats[kernel.STAT_RECHECKED] >= 4
+    assert any("run again with every check" in r.getMessage() for r in caplog.records)
     for key in ("vm", "uf", "dac"):
         assert np.array_equal(got.codes[key], want.codes[key])
     assert np.array_equal(drive._x, reference._x) and np.array_equal(drive._hist, reference._hist)
