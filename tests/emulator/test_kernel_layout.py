@@ -145,10 +145,11 @@ def test_a_wrong_prediction_never_reaches_the_codes(scenario, monkeypatch, caplo
     assert np.array_equal(drive._x, reference._x) and np.array_equal(drive._hist, reference._hist)
 
 
-@pytest.mark.parametrize("n", [1, 1023, 1024, 1025, 4097])
+@pytest.mark.parametrize("n", [1, 1023, 1024, 1025, 2047, 2048, 2049, 4097])
 def test_runs_split_anywhere_against_blocks_give_the_same_samples(scenario, n):
-    """Block boundaries (1024 ticks) and call boundaries are invisible, noise included. (Each
-    call re-anchors the disk position from the drive's angle, so v_d agrees to rounding.)"""
+    """Block boundaries (2048 ticks, the disk position anchored every 1024) and call
+    boundaries are invisible, noise included. (Each call re-anchors the disk position from
+    the drive's angle, so v_d agrees to rounding.)"""
     whole = Drive(scenario).run(3 * 4097, "regulate")
     drive = Drive(scenario)
     parts = [drive.run(n, "regulate"), drive.run(3 * 4097 - n, "regulate")]
