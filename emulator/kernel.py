@@ -765,10 +765,10 @@ def _speculation_held(m, spec_f, pre_vm, codes, held, cst, limit_bits):
 def _closed_fast_block(m, has_ref, has_inj, ref_b, inj_b, pre_vm, applied_b, record, out_vm,
                        out_dac, st, cst, sections, shifts, hist, pipe, ad2, bd2, stats, spec):
     """One block of the fast variant: on speculation (:func:`_closed_spec`) unless the last
-    block had to be run with the checks or it starts with the driver current outside its
-    limit; again with every check (:func:`_closed_body`) where the speculation did not
-    hold. ``spec`` holds the speculative run's counter, its record and whether the last
-    block saturated or clipped anything."""
+    block ran with the checks and saturated or clipped something, or this one starts with
+    the driver current outside its limit; again with every check (:func:`_closed_body`)
+    where the speculation did not hold. ``spec`` holds the speculative run's counters, its
+    record, that flag and the current limit's bit pattern."""
     spec_stats, spec_f, codes, careful, limit_bits = spec
     if careful[0] == 0 and not st[6]:
         spec_stats[:] = 0
@@ -915,8 +915,8 @@ def run_kernel(n_ticks, mode,
     i_c = x[0]
     # state: i_c, q, w, the prediction bases of the next two ticks' v_m codes (_closed_body),
     # the DAC code held over the last tick (0: none, the base is all of k w), driver current
-    # outside its limit, the
-    # section-0 history, the delay_ticks = 1 delay line in a register, the ring's index
+    # outside its limit, the section-0 history, the delay_ticks = 1 delay line in a
+    # register, the ring's index
     kfix = k_code * fix_one
     st = (i_c, x[1], x[2], kfix * x[2],
           _fma(kfix * ad3[2, 2], x[2], _fma(kfix * ad3[2, 1], x[1], kfix * ad3[2, 0] * i_c)),
