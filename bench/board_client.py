@@ -17,6 +17,17 @@ from typing import TYPE_CHECKING, Any
 
 from bench.errors import LinkError, UsageError
 from boardspec import BoardFormat, BoardIdentity
+from protocol.constants import ErrorCode
+from protocol.errors import (
+    XcpError,
+    XcpFramingError,
+    XcpLinkLostError,
+    XcpPacketError,
+    XcpResponseError,
+    XcpTimeoutError,
+    XcpTransportError,
+    XcpVerifyError,
+)
 
 if TYPE_CHECKING:  # numpy is imported by the commands that need it, not by `--help`
     import numpy as np
@@ -46,6 +57,28 @@ def restoring(undo: Callable[[], None], what: str) -> Iterator[None]:
 
 CHANNELS = ("vm", "uf", "vr", "inj")
 MODES = ("idle", "regulate", "seek", "inject", "openloop")
+
+# refusals after which setting the capture up again can succeed: a frame of a block was lost
+# or duplicated, arrived truncated, or (its SET_MTA cut short) went to another address
+_REPEATABLE_REFUSALS = frozenset({ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX,
+                                  ErrorCode.ERR_OUT_OF_RANGE})
+
+
+def capture_may_repeat(error: BaseException) -> bool:
+    """Whether a capture that failed with ``error`` is worth running again from its set-up.
+
+    Yes after a timeout, a damaged or unverifiable answer, a refusal a damaged frame explains
+    (:data:`_REPEATABLE_REFUSALS`), or the board's own capture failing or not finishing (a
+    damaged set-up); no when the link is gone (SYNCH unanswered, the port closed) or the
+    board refuses the request itself.
+    """
+    if isinstance(error, XcpLinkLostError | XcpTransportError):
+        return False
+    if isinstance(error, XcpTimeoutError | XcpPacketError | XcpFramingError | XcpVerifyError):
+        return True
+    if isinstance(error, XcpResponseError):
+        return error.code in _REPEATABLE_REFUSALS
+    return isinstance(error, LinkError)
 
 
 def read_identity(read: Callable[[str], Any]) -> BoardIdentity:
@@ -356,8 +389,12 @@ class BoardClient:
                 injection_hz: float | None = None, injection_m_s: float | None = None,
                 openloop_v: float | None = None, seek_tracks: int | None = None,
                 seek_peak_m_s: float | None = None,
-                progress: Progress | None = None) -> BoardCapture:
+                progress: Progress | None = None, attempts: int = 3) -> BoardCapture:
         """Set the loop up, run one capture on the board and upload it.
+
+        A capture that fails on the link (:func:`capture_may_repeat`) is run again from its
+        set-up, at most ``attempts`` times in all: the set-up is written again and START
+        records afresh, so the data is always one whole run's.
 
         Parameters
         ----------
@@ -380,26 +417,28 @@ class BoardClient:
             Seek length and peak velocity (m/s; None or 0: the board's default).
         progress : callable, optional
             ``progress(done_bytes, total_bytes)`` during the upload.
+        attempts : int
+            Runs of the whole capture at most (>= 1).
 
         Raises
         ------
         UsageError
-            Bad arguments (unknown mode or channel, buffer too small).
+            Bad arguments (unknown mode or channel, buffer too small, ``attempts`` < 1).
         LinkError
-            The capture failed on the board or did not finish in time.
+            The capture failed on the board or did not finish in time, ``attempts`` times.
+        protocol.XcpError
+            The link failed in a way a repeat cannot mend (the board is gone, or refuses),
+            or still failed after ``attempts`` runs.
         """
-        from protocol.memory_map import Channel, Control, Mode, Status
+        from protocol.memory_map import Channel, Mode
 
         if mode not in MODES:
             raise UsageError(f"unknown mode {mode!r}; one of {', '.join(MODES)}")
+        if attempts < 1:
+            raise UsageError(f"attempts must be at least 1, got {attempts}")
         unknown = [c for c in channels if c not in CHANNELS]
         if unknown or not channels:
             raise UsageError(f"unknown capture channel(s) {unknown}; any of {CHANNELS}")
-        ident = self.identify()
-        if samples < 1 or samples * len(channels) > ident.capture_words:
-            raise UsageError(f"{samples} samples x {len(channels)} channels do not fit the "
-                             f"board's {ident.capture_words}-word capture buffer")
-        m = self.master
         writes: dict[str, Any] = {"mode": int(Mode[mode.upper()])}
         if rpm is not None:
             writes["rpm"] = int(round(rpm))
@@ -420,6 +459,29 @@ class BoardClient:
             mask |= int(Channel[c.upper()])
         writes.update(capture_channels=mask, capture_decimation=int(decimation),
                       capture_samples=int(samples), capture_delay=int(delay_ticks))
+        for attempt in range(1, attempts + 1):
+            try:
+                ident = self.identify()        # read once, then remembered
+                if samples < 1 or samples * len(channels) > ident.capture_words:
+                    raise UsageError(f"{samples} samples x {len(channels)} channels do not "
+                                     f"fit the board's {ident.capture_words}-word capture "
+                                     "buffer")
+                return self._run_capture(mode, samples, decimation, channels, delay_ticks,
+                                         writes, ident, progress)
+            except (XcpError, LinkError) as exc:
+                if attempt == attempts or not capture_may_repeat(exc):
+                    raise
+                log.warning("the %s capture failed on the link (%s); running it again "
+                            "(%d of %d)", mode, exc, attempt + 1, attempts)
+        raise AssertionError("unreachable")   # the loop returns or raises
+
+    def _run_capture(self, mode: str, samples: int, decimation: int,
+                     channels: tuple[str, ...], delay_ticks: int, writes: dict[str, Any],
+                     ident: BoardIdentity, progress: Progress | None) -> BoardCapture:
+        """One run of :meth:`capture`: set-up, START, wait, upload."""
+        from protocol.memory_map import Control, Status
+
+        m = self.master
         self.write_setup(writes)
         count0 = int(self.read_volatile("capture_count"))
         m.write("capture_control", int(Control.START))

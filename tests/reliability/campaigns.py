@@ -12,15 +12,16 @@ import time
 import zlib
 from dataclasses import dataclass, field
 
+from bench.board_client import BoardClient
 from bench.errors import BenchError
 from bench.flashing import flash, read_state, rollback
 from protocol import XcpError, image
 from protocol.constants import Command
 from protocol.dsp_format import FixedPointController
 from protocol.master import Timeouts
-from protocol.memory_map import Channel, ControllerSource, Mode
+from protocol.memory_map import ControllerSource
 
-from .faults import FAST_TIMEOUTS, Rig, board_seek_test, capture
+from .faults import FAST_TIMEOUTS, Rig, board_seek_test
 
 BANKS = {ControllerSource.BANK_A: "FLASH_A", ControllerSource.BANK_B: "FLASH_B"}
 
@@ -61,12 +62,13 @@ def rig_faults(transport: str) -> dict:
 
 
 def capture_trial(transport: str, seed: int, samples: int = 2000) -> Trial:
-    """A capture under link faults, compared with the board's own buffer (bit-exact)."""
+    """A capture under link faults, the bench's own (:meth:`BoardClient.capture`, which runs
+    a capture the link fails again), compared with the board's buffer (bit-exact)."""
     with Rig(transport, seed=seed, timeouts=FAST_TIMEOUTS, **rig_faults(transport)) as rig:
         try:
             rig.master.connect()
-            codes = capture(rig.master, Mode.REGULATE, samples, int(Channel.VM | Channel.UF),
-                            rpm=3600 + 60 * (seed % 50), disk=seed % 4)
+            cap = BoardClient(rig.master).capture("regulate", samples, channels=("vm", "uf"),
+                                                  rpm=3600 + 60 * (seed % 50), disk=seed % 4)
         except (XcpError, BenchError, RuntimeError, TimeoutError) as exc:
             injected = rig.injected()
             master = rig.clean_master()
@@ -75,8 +77,9 @@ def capture_trial(transport: str, seed: int, samples: int = 2000) -> Trial:
             return Trial("error" if alive and str(exc) else "silent",
                          f"{type(exc).__name__}: {exc}", injected)
         injected = rig.injected()
-        truth = bytes(rig.firmware._memory["CAPTURE"][:codes.nbytes])
-        ok = codes.tobytes() == truth
+        got = b"".join(cap.codes[c].astype("<i2").tobytes() for c in ("vm", "uf"))
+        truth = bytes(rig.firmware._memory["CAPTURE"][:len(got)])
+        ok = got == truth
         return Trial("ok" if ok else "silent", "" if ok else "capture differs from the board's "
                      "buffer", injected)
 
