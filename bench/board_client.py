@@ -17,17 +17,6 @@ from typing import TYPE_CHECKING, Any
 
 from bench.errors import LinkError, UsageError
 from boardspec import BoardFormat, BoardIdentity
-from protocol.constants import ErrorCode
-from protocol.errors import (
-    XcpError,
-    XcpFramingError,
-    XcpLinkLostError,
-    XcpPacketError,
-    XcpResponseError,
-    XcpTimeoutError,
-    XcpTransportError,
-    XcpVerifyError,
-)
 
 if TYPE_CHECKING:  # numpy is imported by the commands that need it, not by `--help`
     import numpy as np
@@ -58,26 +47,34 @@ def restoring(undo: Callable[[], None], what: str) -> Iterator[None]:
 CHANNELS = ("vm", "uf", "vr", "inj")
 MODES = ("idle", "regulate", "seek", "inject", "openloop")
 
-# refusals after which setting the capture up again can succeed: a frame of a block was lost
-# or duplicated, arrived truncated, or (its SET_MTA cut short) went to another address
-_REPEATABLE_REFUSALS = frozenset({ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX,
-                                  ErrorCode.ERR_OUT_OF_RANGE})
-
-
 def capture_may_repeat(error: BaseException) -> bool:
     """Whether a capture that failed with ``error`` is worth running again from its set-up.
 
     Yes after a timeout, a damaged or unverifiable answer, a refusal a damaged frame explains
-    (:data:`_REPEATABLE_REFUSALS`), or the board's own capture failing or not finishing (a
-    damaged set-up); no when the link is gone (SYNCH unanswered, the port closed) or the
-    board refuses the request itself.
+    (a frame of a block lost, duplicated or truncated, or its SET_MTA cut short so that it
+    went to another address: ERR_SEQUENCE, ERR_CMD_SYNTAX, ERR_OUT_OF_RANGE), or the board's
+    own capture failing or not finishing (a damaged set-up); no when the link is gone (SYNCH
+    unanswered, the port closed) or the board refuses the request itself.
     """
+    # imported here: the protocol package loads numpy, which `fineseek --help` does not need
+    from protocol.constants import ErrorCode
+    from protocol.errors import (
+        XcpFramingError,
+        XcpLinkLostError,
+        XcpPacketError,
+        XcpResponseError,
+        XcpTimeoutError,
+        XcpTransportError,
+        XcpVerifyError,
+    )
+
     if isinstance(error, XcpLinkLostError | XcpTransportError):
         return False
     if isinstance(error, XcpTimeoutError | XcpPacketError | XcpFramingError | XcpVerifyError):
         return True
     if isinstance(error, XcpResponseError):
-        return error.code in _REPEATABLE_REFUSALS
+        return error.code in (ErrorCode.ERR_SEQUENCE, ErrorCode.ERR_CMD_SYNTAX,
+                              ErrorCode.ERR_OUT_OF_RANGE)
     return isinstance(error, LinkError)
 
 
@@ -430,6 +427,7 @@ class BoardClient:
             The link failed in a way a repeat cannot mend (the board is gone, or refuses),
             or still failed after ``attempts`` runs.
         """
+        from protocol.errors import XcpError
         from protocol.memory_map import Channel, Mode
 
         if mode not in MODES:
