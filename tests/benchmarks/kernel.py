@@ -10,7 +10,10 @@ scenario's loop rate (500 kHz by default) on one core, best and median of ``--re
   process's allocator holds freed memory of a capture's size (the first calls fault their
   3 MB of fresh pages in, about 0.9 ms each on this machine);
 * ``simulate_truth``: the same with every per-tick truth array read once;
-* ``kernel_quiet``: the kernel without converter noise.
+* ``kernel_quiet``: the kernel without converter noise;
+* ``clock_ghz``: the core's clock while measuring (:func:`clock_ghz`), and
+  ``cycles_per_tick_kernel``: the kernel's time per tick in cycles of that clock, which does
+  not move with the host's turbo state as the real-time factors do.
 
 Also the JIT compile time of a fresh process with an empty numba cache, and the start-up of a
 fresh process with the cache in place (that the cache is used). The 1-minute load average is
@@ -37,7 +40,10 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 
+from numba import njit  # noqa: E402
+
 from emulator import Drive, Scenario, simulate  # noqa: E402
+from emulator.kernel import _fma  # noqa: E402
 
 #: The targets of the issue "Faults, speed and scale" (real-time factors).
 TARGETS = {"kernel_rtf": 300.0, "simulate_rtf": 200.0}
@@ -76,6 +82,30 @@ def realtime_factors(run: Callable[[], object], seconds: float,
     return seconds / min(walls), seconds / statistics.median(walls)
 
 
+@njit(cache=True)
+def _fma_chain(n: int, a: float, b: float) -> float:
+    x = 1.0
+    for _ in range(n):
+        x = _fma(x, a, b)
+    return x
+
+
+def clock_ghz(steps: int = 50_000_000) -> float:
+    """The core's clock now (GHz), from a chain of dependent fused multiply-adds taken at 4
+    cycles each (best of 3; their latency on the Intel cores this runs on). The host's clock
+    moves with its load and turbo state (3.5-4.2 GHz seen here), and every real-time factor
+    with it: the benchmark prints it beside them, and the cycles per tick that do not move."""
+    _fma_chain(10, 0.5, 0.1)
+    best = min(_timed(lambda: _fma_chain(steps, 0.999, 1e-3)) for _ in range(3))
+    return 4.0 * steps / best / 1e9
+
+
+def _timed(run: Callable[[], object]) -> float:
+    t0 = time.perf_counter()
+    run()
+    return time.perf_counter() - t0
+
+
 def measure(seconds: float = 1.0, repeats: int = 3) -> dict[str, float]:
     """All figures of the benchmark as a dict (real-time factors, seconds, load)."""
     sc = Scenario.default()
@@ -107,6 +137,8 @@ def measure(seconds: float = 1.0, repeats: int = 3) -> dict[str, float]:
     out["simulate_truth_rtf"], out["simulate_truth_rtf_median"] = best, median
     out["ns_per_tick_kernel"] = 1e9 / (out["kernel_rtf"] * sc.dsp.loop_rate_hz)
     out["ns_per_tick_simulate"] = 1e9 / (out["simulate_rtf"] * sc.dsp.loop_rate_hz)
+    out["clock_ghz"] = clock_ghz()
+    out["cycles_per_tick_kernel"] = out["ns_per_tick_kernel"] * out["clock_ghz"]
     out["load_1min"] = os.getloadavg()[0]
     return out
 
@@ -144,6 +176,9 @@ def main(argv: list[str] | None = None) -> None:
         mark = f"   target {target:g}x: {'met' if best >= target else 'NOT met'}" if target else ""
         print(f"  {label:31s} {best:6.1f}x best {median:6.1f}x median "
               f"({1e9 / (best * rate_khz * 1e3):5.1f} ns per tick){mark}")
+    print(f"  host clock                      {figures['clock_ghz']:.2f} GHz (a dependent FMA "
+          f"chain); the kernel takes {figures['cycles_per_tick_kernel']:.1f} cycles per tick, "
+          f"300x at this clock needs {figures['clock_ghz'] * 1e9 / (300 * rate_khz * 1e3):.1f}")
     if not args.no_compile:
         print(f"  JIT compile, empty cache        {figures['jit_compile_s']:.2f} s; "
               f"with the cache {figures['jit_cached_s']:.2f} s")
