@@ -96,14 +96,8 @@ def clock_ghz(steps: int = 50_000_000) -> float:
     moves with its load and turbo state (3.5-4.2 GHz seen here), and every real-time factor
     with it: the benchmark prints it beside them, and the cycles per tick that do not move."""
     _fma_chain(10, 0.5, 0.1)
-    best = min(_timed(lambda: _fma_chain(steps, 0.999, 1e-3)) for _ in range(3))
+    best = min(_walls(lambda: _fma_chain(steps, 0.999, 1e-3), 3))
     return 4.0 * steps / best / 1e9
-
-
-def _timed(run: Callable[[], object]) -> float:
-    t0 = time.perf_counter()
-    run()
-    return time.perf_counter() - t0
 
 
 def measure(seconds: float = 1.0, repeats: int = 3) -> dict[str, float]:
